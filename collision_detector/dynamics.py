@@ -1,4 +1,5 @@
-"""The robot's predicted load on the base sensor, and its link frames, from Pinocchio.
+"""
+The robot's predicted load on the base sensor, and its link frames, from Pinocchio.
 
 A :class:`RobotDescription` becomes a Pinocchio model with one revolute joint per D-H row.
 Pinocchio's joint frame i is the frame whose z axis is joint i's axis: D-H frame {i} in the
@@ -18,6 +19,12 @@ def _se3(rotation: np.ndarray, translation) -> pin.SE3:
     return pin.SE3(np.asarray(rotation, dtype=float), np.asarray(translation, dtype=float))
 
 
+def _skew(vector) -> np.ndarray:
+    """Return the cross-product matrix of a vector (skew(a) b = a × b)."""
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
 def _rot_x(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -35,7 +42,8 @@ def _dh_tail(a: float, alpha: float, d: float) -> pin.SE3:
 
 
 def build_model(description: RobotDescription) -> Tuple[pin.Model, Tuple[pin.SE3, ...]]:
-    """Build the Pinocchio model of the moving links.
+    """
+    Build the Pinocchio model of the moving links.
 
     Returns
     -------
@@ -75,7 +83,8 @@ def build_model(description: RobotDescription) -> Tuple[pin.Model, Tuple[pin.SE3
 
 
 class RobotDynamics:
-    """Predicted sensor load and link frames of one robot; owns a Pinocchio model and data.
+    """
+    Predicted sensor load and link frames of one robot; owns a Pinocchio model and data.
 
     Not thread-safe: one instance per thread (it reuses one ``pinocchio.Data``).
     """
@@ -88,6 +97,8 @@ class RobotDynamics:
         base_M_sensor = _se3(description.base_M_sensor[:3, :3],
                              description.base_M_sensor[:3, 3])
         self.sensor_M_base = base_M_sensor.inverse()
+        self._sensor_R_base = self.sensor_M_base.rotation.copy()
+        self._sensor_p_base_skew = _skew(self.sensor_M_base.translation)
         base = description.base
         weight = base.mass * np.asarray(description.gravity, dtype=float)
         # The base part's weight loads the sensor as a constant wrench about the origin of {0}.
@@ -96,7 +107,8 @@ class RobotDynamics:
         self.skeletons = self._skeletons()
 
     def sensor_wrench(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
-        """Load the robot puts on the sensor, without external contact.
+        """
+        Load the robot puts on the sensor, without external contact.
 
         Parameters
         ----------
@@ -116,7 +128,8 @@ class RobotDynamics:
         return self._base_load - on_chain.vector
 
     def acceleration_map(self, q: np.ndarray) -> np.ndarray:
-        """Sensitivity of :meth:`sensor_wrench` to the joint accelerations.
+        """
+        Sensitivity of :meth:`sensor_wrench` to the joint accelerations.
 
         Returns
         -------
@@ -129,15 +142,14 @@ class RobotDynamics:
         # Ag maps ddq to the rate of momentum at the centre of mass, world axes; move the
         # angular part to the origin of {0}, then to the sensor; the sensor reads minus it.
         linear = centroidal[:3]
-        angular = centroidal[3:] + np.cross(self.data.com[0], linear.T).T
-        rotation = self.sensor_M_base.rotation
-        translation = self.sensor_M_base.translation
-        force = rotation @ linear
-        moment = rotation @ angular + np.cross(translation, force.T).T
+        angular = centroidal[3:] + _skew(self.data.com[0]) @ linear
+        force = self._sensor_R_base @ linear
+        moment = self._sensor_R_base @ angular + self._sensor_p_base_skew @ force
         return -np.vstack((force, moment))
 
     def sensor_M_links(self, q: np.ndarray) -> np.ndarray:
-        """Placements of the link frames in the sensor frame.
+        """
+        Placements of the link frames in the sensor frame.
 
         Returns
         -------
@@ -151,7 +163,8 @@ class RobotDynamics:
                          for i in range(self.n + 1)])
 
     def _skeletons(self) -> Tuple[np.ndarray, ...]:
-        """Kinematic skeleton of each link (0 = base) as a polyline in its link frame, m.
+        """
+        Kinematic skeleton of each link (0 = base) as a polyline in its link frame, m.
 
         Each link runs from its joint's origin through its centre of mass to the next joint's
         origin (the last link to the description's tip); the base from the origin of {0}

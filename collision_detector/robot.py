@@ -1,4 +1,5 @@
-"""The robot description: D-H table, links' inertial data, base part and sensor pose.
+"""
+The robot description: D-H table, links' inertial data, base part and sensor pose.
 
 This module only reads and validates numbers; it knows neither ROS nor Pinocchio. Every
 check raises :class:`ParameterError` naming the parameter (with its params-file name), so a
@@ -32,7 +33,8 @@ class PhysicsWarning(UserWarning):
 
 @dataclass(frozen=True)
 class DHTable:
-    """Denavit-Hartenberg table of n revolute joints.
+    """
+    Denavit-Hartenberg table of n revolute joints.
 
     Attributes
     ----------
@@ -55,13 +57,14 @@ class DHTable:
 
     @property
     def n(self) -> int:
-        """Number of joints."""
+        """Return the number of joints."""
         return len(self.a)
 
 
 @dataclass(frozen=True)
 class RigidBody:
-    """Inertial data of one rigid body.
+    """
+    Inertial data of one rigid body.
 
     Attributes
     ----------
@@ -81,7 +84,8 @@ class RigidBody:
 
 @dataclass(frozen=True)
 class RobotDescription:
-    """Everything the dynamics need to predict the robot's load on the base sensor.
+    """
+    Everything the dynamics need to predict the robot's load on the base sensor.
 
     Attributes
     ----------
@@ -113,7 +117,7 @@ class RobotDescription:
 
     @property
     def n(self) -> int:
-        """Number of moving joints."""
+        """Return the number of moving joints."""
         return len(self.joint_names)
 
     @property
@@ -152,7 +156,8 @@ def _array(params: Mapping[str, Any], name: str, length: int, default=None) -> n
 
 
 def load_params_file(path) -> dict:
-    """Read a ROS 2 params file into a flat ``{'dh.a': [...], ...}`` mapping.
+    """
+    Read a ROS 2 params file into a flat ``{'dh.a': [...], ...}`` mapping.
 
     Takes the parameters of the first node entry (``/**`` or a node name), so the offline
     tools (demo, benchmarks, tests) read the very file the node is started with.
@@ -189,8 +194,9 @@ def _scalar(params: Mapping[str, Any], name: str, default=None) -> float:
     return float(value)
 
 
-def inertia_tensor(name: str, values: np.ndarray) -> np.ndarray:
-    """Build a validated inertia tensor from (ixx, ixy, ixz, iyy, iyz, izz), kg m^2.
+def inertia_tensor(name: str, values: np.ndarray, which: str = '') -> np.ndarray:
+    """
+    Build a validated inertia tensor from (ixx, ixy, ixz, iyy, iyz, izz), kg m^2.
 
     Raises :class:`ParameterError` unless the tensor is positive definite; warns with
     :class:`PhysicsWarning` when its principal moments break the triangle inequality
@@ -200,18 +206,19 @@ def inertia_tensor(name: str, values: np.ndarray) -> np.ndarray:
     tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     moments = np.linalg.eigvalsh(tensor)
     if moments[0] <= 0.0:
-        raise ParameterError(name, f'is not positive definite (principal moments '
-                                   f'{moments.tolist()} kg m^2)')
+        raise ParameterError(name, f'{which} inertia is not positive definite (principal '
+                                   f'moments {moments.tolist()} kg m^2)')
     a, b, c = moments
     if a + b < c * (1.0 - 1e-9):
-        warnings.warn(f'parameter {name!r}: principal moments {moments.tolist()} break the '
-                      'triangle inequality; no rigid body has them', PhysicsWarning,
+        warnings.warn(f'parameter {name!r}: {which} principal moments {moments.tolist()} '
+                      'break the triangle inequality; no rigid body has them', PhysicsWarning,
                       stacklevel=2)
     return tensor
 
 
 def description_from_params(params: Mapping[str, Any]) -> RobotDescription:
-    """Validate the contract's model parameters and build the robot description.
+    """
+    Validate the contract's model parameters and build the robot description.
 
     Parameters
     ----------
@@ -256,7 +263,7 @@ def description_from_params(params: Mapping[str, Any]) -> RobotDescription:
     inertias = _array(params, 'links.inertia', 6 * n).reshape(n, 6)
     links = tuple(
         RigidBody(mass=float(masses[i]), com=coms[i],
-                  inertia=inertia_tensor(f'links.inertia (link {i + 1})', inertias[i]))
+                  inertia=inertia_tensor('links.inertia', inertias[i], f'link {i + 1}'))
         for i in range(n))
 
     base_mass = _scalar(params, 'base.mass', default=0.0)
@@ -271,7 +278,10 @@ def description_from_params(params: Mapping[str, Any]) -> RobotDescription:
     base_M_sensor[:3, 3] = _array(params, 'sensor.position', 3, default=[0.0] * 3)
 
     tip = params.get('skeleton.tip')
-    tip = 2.0 * coms[-1] if tip is None or len(tip) == 0 else _array(params, 'skeleton.tip', 3)
+    if tip is None or (isinstance(tip, (list, tuple)) and len(tip) == 0):
+        tip = 2.0 * coms[-1]
+    else:
+        tip = _array(params, 'skeleton.tip', 3)
 
     return RobotDescription(joint_names=names, dh=dh, links=links, base=base, gravity=gravity,
                             base_M_sensor=base_M_sensor, tip=tip)

@@ -116,14 +116,18 @@ import re
 import sys
 
 for line in open(sys.argv[1], encoding='utf-8'):
-    m = re.match(r'^\s*([^#\s][^#]*?)\s*#\s*import:\s*(\S+)', line)
+    m = re.match(r'^\s*([^#\s][^#]*?)\s*#\s*import:\s*(\S+)(.*)', line)
     if not m:
         continue
-    spec, module = m.groups()
+    spec, module, rest = m.groups()
     try:
         importlib.import_module(module)
-    except Exception:
-        print(spec)
+    except Exception as exc:
+        if 'wheels only' in rest:
+            print('[collision_detector] WARNING: cannot import %s from the ROS install (%s);'
+                  ' run rosdep install for this package' % (module, exc), file=sys.stderr)
+        else:
+            print(spec)
 PYEOF
 )" || { cd_log "ERROR: dependency check failed"; return 1; }
         if [ -n "$missing" ]; then

@@ -1,0 +1,356 @@
+"""
+Contact-point localization from the compensated wrench: M = P × F.
+
+One frame (F, M) fixes only the line of action of the external force: every P on
+{(F × M) / |F|² + s F} explains it. The point needs more frames whose lines differ. Two
+methods are offered:
+
+* :class:`ProjectionLocalizer`, the seed's method: two frames' lines in the sensor frame,
+  projected on the coordinate plane where they cross at the largest angle, intersected,
+  mapped back onto both lines, averaged, refined by the error factor ζ.
+* :class:`LeastSquaresLocalizer` (default): min over p of Σ_k |M_k − P_k × F_k|² (the seed's
+  ζ summed over every frame of the collision), solved in each link's own frame: a contact on
+  a moving link stays fixed in that link, not in the sensor frame, so the motion of the robot
+  helps fix the point instead of blurring it. The link whose solution fits best and lies
+  nearest its skeleton wins. Where the frames leave the point undetermined along the line
+  (a steady push on a still robot), the estimate is the point of the line nearest the link's
+  kinematic skeleton, marked as poorly conditioned.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LocalizationConfig:
+    """
+    Settings of the localizers.
+
+    Attributes
+    ----------
+    method : str
+        ``'least_squares'`` or ``'projection'``.
+    moment_noise : float
+        N m; floor of the moment residual per frame (sensor noise and compensation error),
+        used to judge whether the point is determined along the line of action.
+    max_line_uncertainty : float
+        m; largest standard error along the line of action for a well-conditioned estimate.
+    correlation_time : float
+        s; compensation errors (q̈ estimates) stay correlated this long, so frames closer
+        than this do not count as independent evidence.
+    link_margin : float
+        m; how far from its skeleton a link's solution may lie and still count as on it.
+    residual_tolerance : float
+        Links whose RMS residual is within this factor of the best are ties, settled by
+        the distance to the skeleton.
+    max_frames : int
+        Frames kept by the projection method (bounded memory).
+
+    """
+
+    method: str = 'least_squares'
+    moment_noise: float = 0.01
+    max_line_uncertainty: float = 0.003
+    correlation_time: float = 0.02
+    link_margin: float = 0.1
+    residual_tolerance: float = 1.5
+    max_frames: int = 4000
+
+
+@dataclass(frozen=True)
+class ContactEstimate:
+    """
+    Estimated contact.
+
+    Attributes
+    ----------
+    point : numpy.ndarray
+        (3,) contact point in the sensor frame, m.
+    force : numpy.ndarray
+        (3,) latest external force in the sensor frame, N.
+    link : int
+        0 for the base part, i for link i.
+    residual : float
+        N m; RMS over the frames used of |M - P × F| (the seed's |ζ|).
+    conditioning : float
+        In [0, 1]; ratio of the smallest to the largest singular value of the stacked
+        frames' equations (0: one line of action, the point is not fixed along it).
+    well_conditioned : bool
+        The frames fix the point (else: nearest the skeleton on the line of action).
+    distance_to_link : float
+        m; from the point to its link's skeleton.
+    frames : int
+        Frames used.
+
+    """
+
+    point: np.ndarray
+    force: np.ndarray
+    link: int
+    residual: float
+    conditioning: float
+    well_conditioned: bool
+    distance_to_link: float
+    frames: int
+
+
+def line_of_action(force: np.ndarray, moment: np.ndarray) -> np.ndarray:
+    """Point of the line of action nearest the origin: (F × M) / |F|², m."""
+    return np.cross(force, moment) / float(force @ force)
+
+
+def nearest_on_polyline(polyline: np.ndarray, point: np.ndarray) -> Tuple[np.ndarray, float]:
+    """Point of a polyline (k, 3) nearest ``point`` (3,), and its distance, m."""
+    best, best_distance = polyline[0], math.inf
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        segment = b - a
+        length2 = float(segment @ segment)
+        u = 0.0 if length2 < 1e-18 else min(1.0, max(0.0, float((point - a) @ segment)
+                                                     / length2))
+        candidate = a + u * segment
+        distance = float(np.linalg.norm(point - candidate))
+        if distance < best_distance:
+            best, best_distance = candidate, distance
+    return best, best_distance
+
+
+def line_nearest_polyline(origin: np.ndarray, direction: np.ndarray,
+                          polyline: np.ndarray) -> Tuple[np.ndarray, float]:
+    """Point of the line origin + s direction nearest a polyline, and the distance, m."""
+    direction = direction / np.linalg.norm(direction)
+    across = np.eye(3) - np.outer(direction, direction)
+    best, best_distance = origin, math.inf
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        # Distance² from the segment point a + u (b - a) to the line is |across (.)|², a
+        # quadratic in u: minimise it on [0, 1].
+        offset, span = across @ (a - origin), across @ (b - a)
+        span2 = float(span @ span)
+        u = 0.0 if span2 < 1e-18 else min(1.0, max(0.0, -float(offset @ span) / span2))
+        on_segment = a + u * (b - a)
+        on_line = origin + float((on_segment - origin) @ direction) * direction
+        distance = float(np.linalg.norm(on_segment - on_line))
+        if distance < best_distance:
+            best, best_distance = on_line, distance
+    return best, best_distance
+
+
+def _to_sensor(sensor_M_link: np.ndarray, point: np.ndarray) -> np.ndarray:
+    return sensor_M_link[:3, :3] @ point + sensor_M_link[:3, 3]
+
+
+def nearest_link(skeletons: Sequence[np.ndarray], sensor_M_links: np.ndarray,
+                 point: np.ndarray) -> Tuple[int, float]:
+    """Link whose skeleton lies nearest a sensor-frame point, and the distance, m."""
+    distances = [nearest_on_polyline(
+        np.array([_to_sensor(pose, p) for p in skeleton]), point)[1]
+        for skeleton, pose in zip(skeletons, sensor_M_links)]
+    link = int(np.argmin(distances))
+    return link, distances[link]
+
+
+class LeastSquaresLocalizer:
+    """
+    Least-squares contact point in each link's frame over the frames of one collision.
+
+    For link i at pose (R_k, t_k) in frame k, the contact p (link frame) satisfies
+    (R_k p + t_k) × F_k = M_k, i.e. A_k p = b_k with A_k = -[F_k]× R_k and
+    b_k = M_k - t_k × F_k. The normal equations Σ A_kᵀA_k and Σ A_kᵀb_k (and Σ|b_k|² for the
+    residual) are accumulated per link, so memory and cost per frame stay constant however
+    long the collision lasts.
+
+    Parameters
+    ----------
+    skeletons : sequence of numpy.ndarray
+        Per link (0 = base), its skeleton polyline (k, 3) in its own frame, m.
+    config : LocalizationConfig
+        Tolerances.
+
+    """
+
+    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig):
+        self.skeletons = tuple(np.asarray(s, dtype=float) for s in skeletons)
+        self.config = config
+        self.reset()
+
+    def reset(self):
+        """Forget every frame (a new collision begins)."""
+        links = len(self.skeletons)
+        self._normal = np.zeros((links, 3, 3))
+        self._rhs = np.zeros((links, 3))
+        self._b2 = np.zeros(links)
+        self._frames = 0
+        self._first_stamp = math.nan
+        self._duration = 0.0
+        self._last: Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]] = None
+
+    def add(self, stamp: float, wrench: np.ndarray, sensor_M_links: np.ndarray):
+        """Add one frame: stamp (s), compensated (6,) wrench, (links, 4, 4) link poses."""
+        if math.isnan(self._first_stamp):
+            self._first_stamp = stamp
+        self._duration = stamp - self._first_stamp
+        force, moment = wrench[:3], wrench[3:]
+        rotations, translations = sensor_M_links[:, :3, :3], sensor_M_links[:, :3, 3]
+        # A_kᵀA_k = Rᵀ (|F|² I - F Fᵀ) R and A_kᵀb_k = Rᵀ (F × b_k).
+        gram = float(force @ force) * np.eye(3) - np.outer(force, force)
+        rhs = moment - np.cross(translations, force)
+        self._normal += np.einsum('kji,jl,klm->kim', rotations, gram, rotations)
+        self._rhs += np.einsum('kji,kj->ki', rotations, np.cross(force, rhs))
+        self._b2 += np.einsum('kj,kj->k', rhs, rhs)
+        self._frames += 1
+        self._last = (force, moment, sensor_M_links)
+
+    def estimate(self) -> Optional[ContactEstimate]:
+        """Estimate the contact from the frames so far (None before a frame with a force)."""
+        if self._last is None:
+            return None
+        force, moment, poses = self._last
+        if float(force @ force) < 1e-12:
+            return None
+        config = self.config
+        values, vectors = np.linalg.eigh(self._normal)
+        frames = self._frames
+        # Standard error of a least-squares solution: noise / sqrt(information), with the
+        # information of correlated frames counted once per correlation time.
+        independent = min(frames, 1.0 + self._duration / config.correlation_time)
+        candidates = []
+        for i, skeleton in enumerate(self.skeletons):
+            lam, vec = values[i], vectors[i]
+            # Solve in the two well-determined directions; the weakest is judged below.
+            coords = vec.T @ self._rhs[i]
+            strong = coords[1:] / lam[1:]
+            point_partial = vec[:, 1:] @ strong
+            weak = coords[0] / lam[0] if lam[0] > 1e-12 * lam[2] else 0.0
+            point_full = point_partial + vec[:, 0] * weak
+            ssr = max(0.0, self._b2[i] - 2.0 * point_full @ self._rhs[i]
+                      + point_full @ self._normal[i] @ point_full)
+            rms = math.sqrt(ssr / frames)
+            noise = max(rms, config.moment_noise)
+            line_sigma = noise / math.sqrt(max(lam[0] / frames * independent, 1e-30))
+            conditioning = math.sqrt(max(lam[0], 0.0) / lam[2]) if lam[2] > 0 else 0.0
+            determined = line_sigma <= config.max_line_uncertainty
+            if determined:
+                point = point_full
+                _, distance = nearest_on_polyline(skeleton, point)
+            else:
+                point, distance = line_nearest_polyline(point_partial, vec[:, 0], skeleton)
+                ssr = max(0.0, self._b2[i] - 2.0 * point @ self._rhs[i]
+                          + point @ self._normal[i] @ point)
+                rms = math.sqrt(ssr / frames)
+            candidates.append((rms, distance, determined, conditioning, point, i))
+        best_rms = min(c[0] for c in candidates)
+        tied = [c for c in candidates
+                if c[0] <= best_rms * config.residual_tolerance + 0.1 * config.moment_noise]
+        near = [c for c in tied if c[1] <= config.link_margin]
+        rms, distance, determined, conditioning, point, link = min(near or tied,
+                                                                   key=lambda c: c[1])
+        return ContactEstimate(point=_to_sensor(poses[link], point), force=force.copy(),
+                               link=link, residual=rms, conditioning=conditioning,
+                               well_conditioned=determined, distance_to_link=distance,
+                               frames=frames)
+
+
+class ProjectionLocalizer:
+    """
+    The seed's two-frame optimal-plane method, on the frames of one collision.
+
+    Of the frames seen, the one whose line of action crosses the latest frame's at the
+    largest angle is paired with it (the seed leaves the choice of the two frames open; this
+    pair carries the most information). Lines live in the sensor frame, as in the seed: a
+    contact on a moving link is assumed still during the collision.
+    """
+
+    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig):
+        self.skeletons = tuple(np.asarray(s, dtype=float) for s in skeletons)
+        self.config = config
+        self.reset()
+
+    def reset(self):
+        """Forget every frame."""
+        self._wrenches = np.empty((self.config.max_frames, 6))
+        self._count = 0
+        self._poses = None
+
+    def add(self, stamp: float, wrench: np.ndarray, sensor_M_links: np.ndarray):
+        """Add one frame: stamp (s), compensated (6,) wrench, (links, 4, 4) link poses."""
+        if self._count < self.config.max_frames:
+            self._wrenches[self._count] = wrench
+            self._count += 1
+        else:
+            self._wrenches[-1] = wrench
+        self._poses = sensor_M_links
+
+    def estimate(self) -> Optional[ContactEstimate]:
+        """Estimate the contact (None until two frames with distinct lines exist)."""
+        if self._count < 2:
+            return None
+        wrenches = self._wrenches[:self._count]
+        latest = wrenches[-1]
+        forces = wrenches[:, :3]
+        norms = np.linalg.norm(forces, axis=1)
+        if norms[-1] < 1e-9:
+            return None
+        unit = forces / np.maximum(norms, 1e-12)[:, None]
+        sines = np.linalg.norm(np.cross(unit, unit[-1]), axis=1)
+        # Weak frames (the rise of a push) have directions made of noise: leave them out.
+        sines[norms < 0.5 * norms[-1]] = 0.0
+        first = int(np.argmax(sines))
+        if sines[first] < 1e-9:
+            return None
+        point, zeta = seed_projection(wrenches[first], latest)
+        link, distance = nearest_link(self.skeletons, self._poses, point)
+        return ContactEstimate(point=point, force=latest[:3].copy(), link=link,
+                               residual=zeta, conditioning=float(sines[first]),
+                               well_conditioned=True, distance_to_link=distance, frames=2)
+
+
+PLANES = {'XOY': (0, 1), 'XOZ': (0, 2), 'YOZ': (2, 1)}
+
+
+def projected_angle(force_1: np.ndarray, force_2: np.ndarray, plane: str) -> float:
+    """
+    Compute the seed's θ for a plane: abs(atan(F_b1 / F_a1) - atan(F_b2 / F_a2)), rad.
+
+    With (a, b) = (x, y), (x, z), (z, y) as the seed writes them. Folded to the acute angle
+    between the projected lines ([0, π/2]): the seed's difference of arctangents can come
+    out near π for nearly parallel lines, which would pick the worst plane.
+    """
+    a, b = PLANES[plane]
+    angle = abs(math.atan2(force_1[b], force_1[a]) - math.atan2(force_2[b], force_2[a]))
+    angle = math.fmod(angle, math.pi)
+    return min(angle, math.pi - angle)
+
+
+def seed_projection(wrench_1: np.ndarray, wrench_2: np.ndarray) -> Tuple[np.ndarray, float]:
+    """
+    Locate the contact from two frames by the seed's projection method.
+
+    Returns
+    -------
+    point : numpy.ndarray
+        (3,) m, sensor frame: of P1, P2 (the back-projections of the crossing of the
+        projected lines onto both lines) and their midpoint, the one with the least
+        |ζ| summed over both frames.
+    zeta : float
+        N m; that least |ζ|, as the RMS over the two frames.
+
+    """
+    f1, m1, f2, m2 = wrench_1[:3], wrench_1[3:], wrench_2[:3], wrench_2[3:]
+    plane = max(PLANES, key=lambda name: projected_angle(f1, f2, name))
+    a, b = PLANES[plane]
+    o1, o2 = line_of_action(f1, m1), line_of_action(f2, m2)
+    # Crossing of o1 + s1 f1 and o2 + s2 f2 in the (a, b) coordinates.
+    matrix = np.array([[f1[a], -f2[a]], [f1[b], -f2[b]]])
+    s1, s2 = np.linalg.solve(matrix, [o2[a] - o1[a], o2[b] - o1[b]])
+    p1, p2 = o1 + s1 * f1, o2 + s2 * f2
+    candidates = (p1, p2, 0.5 * (p1 + p2))
+
+    def zeta(point):
+        # ζ = P × F - M for each frame (the seed's ζ_Mx, ζ_My, ζ_Mz).
+        return math.sqrt(sum(float(np.sum((np.cross(point, f) - m) ** 2))
+                             for f, m in ((f1, m1), (f2, m2))) / 2.0)
+
+    best = min(candidates, key=zeta)
+    return best, zeta(best)

@@ -1,0 +1,305 @@
+"""
+One wrench sample in, one result out: compensation, detection and localization.
+
+The flow of a sample at stamp t:
+
+1. *Immediate stage.* Joint state at t from the causal window; predicted load;
+   compensated = measured - predicted - bias; compared with thresholds widened by what the
+   q̈ uncertainty can put on each axis (|B| u, B the load's sensitivity to q̈). A real push
+   crosses them at once.
+2. *Settled stage.* Samples wait in a short queue until joint states reach ``lookahead``
+   past their stamp; then q̈ comes from a window centred on the stamp, precise even where q̈
+   changes, and the sample is compared with the nominal thresholds. A small contact is thus
+   caught ``lookahead`` later instead of never, and the localizer is fed only settled
+   samples.
+3. The detector (debounce, hysteresis) takes "immediate or settled exceeded"; while a
+   collision is active the localizer gives the contact point.
+
+Everything here is plain numpy and Pinocchio, so the same object replays recorded arrays
+offline (tests, benchmarks) as fast as the machine allows.
+"""
+
+from collections import deque
+from dataclasses import dataclass, field
+import math
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from .detection import CollisionDetector, DetectionConfig
+from .dynamics import RobotDynamics
+from .joint_state import JointStateBuffer, JointStateConfig
+from .localization import (ContactEstimate, LeastSquaresLocalizer, LocalizationConfig,
+                           ProjectionLocalizer)
+
+LOCALIZERS = {'least_squares': LeastSquaresLocalizer, 'projection': ProjectionLocalizer}
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """
+    Everything the pipeline needs besides the robot.
+
+    Attributes
+    ----------
+    detection, joint_state, localization
+        Settings of the three stages.
+    fail_safe : bool
+        Report a collision while the robot's state is unknown.
+    sensor_frame_id : str
+        When not empty, wrenches in another frame are refused.
+    saturation : numpy.ndarray or None
+        (6,) sensor range per axis, N and N m; a reading at or beyond it is a collision.
+    tare_samples : int
+        Samples averaged by a tare.
+    max_pending : int
+        Samples waiting for the settled stage at most (bounded memory).
+
+    """
+
+    detection: DetectionConfig = field(default_factory=DetectionConfig)
+    joint_state: JointStateConfig = field(default_factory=JointStateConfig)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    fail_safe: bool = True
+    sensor_frame_id: str = ''
+    saturation: Optional[np.ndarray] = None
+    tare_samples: int = 100
+    max_pending: int = 200
+
+
+@dataclass(frozen=True)
+class SampleResult:
+    """
+    What the pipeline concluded from one wrench sample.
+
+    Attributes
+    ----------
+    stamp : float
+        s, the sample's stamp.
+    collision : bool
+        The safety flag (true also for unknown state when fail-safe).
+    compensated : numpy.ndarray or None
+        (6,) external wrench [N, N m] about the sensor origin, sensor frame; None when the
+        robot's state or the reading is unknown.
+    thresholds : numpy.ndarray or None
+        (6,) thresholds the immediate stage used, N and N m.
+    contact : ContactEstimate or None
+        While a collision is active and an estimate exists.
+    fault : str or None
+        Why this sample could not be judged, or what was wrong with it.
+    onset : bool
+        A collision started at this sample.
+    tare : tuple of (bool, str) or None
+        Outcome of a tare that finished at this sample.
+
+    """
+
+    stamp: float
+    collision: bool
+    compensated: Optional[np.ndarray] = None
+    thresholds: Optional[np.ndarray] = None
+    contact: Optional[ContactEstimate] = None
+    fault: Optional[str] = None
+    onset: bool = False
+    tare: Optional[Tuple[bool, str]] = None
+
+
+class Pipeline:
+    """
+    The detector's whole numerical state for one robot and one sensor.
+
+    Parameters
+    ----------
+    dynamics : RobotDynamics
+        The robot.
+    config : PipelineConfig
+        Settings; replace with :meth:`reconfigure` (thresholds may change at run time).
+
+    """
+
+    def __init__(self, dynamics: RobotDynamics, config: PipelineConfig = PipelineConfig()):
+        self.dynamics = dynamics
+        self.config = config
+        self.joints = JointStateBuffer(dynamics.description.joint_names, config.joint_state)
+        self.detector = CollisionDetector(config.detection)
+        localizer = LOCALIZERS[config.localization.method]
+        self.localizer = localizer(dynamics.skeletons, config.localization)
+        self.bias = np.zeros(6)
+        self.contact: Optional[ContactEstimate] = None
+        self._pending: deque = deque()
+        self._settled_exceeded = False
+        self._settled_calm = True
+        self._localizing = False
+        self._last_stamp = -math.inf
+        self._tare: Optional[list] = None
+
+    def reconfigure(self, config: PipelineConfig):
+        """Take new detection thresholds and timing; the model and buffers are kept."""
+        self.config = config
+        self.detector.config = config.detection
+
+    def reset(self):
+        """Forget all time-dependent state (time jumped back); keep the bias."""
+        self.joints.reset()
+        self.detector.reset()
+        self.localizer.reset()
+        self.contact = None
+        self._pending.clear()
+        self._settled_exceeded = False
+        self._settled_calm = True
+        self._localizing = False
+        self._last_stamp = -math.inf
+
+    @property
+    def collision(self) -> bool:
+        """Whether a collision is active."""
+        return self.detector.active
+
+    def _time_jumped_back(self, stamp: float, latest: float) -> bool:
+        return stamp < latest - max(self.config.joint_state.timeout, 0.1)
+
+    def add_joint_state(self, stamp: float, names: Sequence[str], positions: Sequence[float],
+                        velocities: Sequence[float] = ()) -> Optional[str]:
+        """Store a joint state (s, names, rad, rad/s); returns what was wrong, if anything."""
+        problem = None
+        if self._time_jumped_back(stamp, self.joints.latest_stamp):
+            self.reset()
+            problem = 'joint state time jumped back; buffers reset'
+        stored = self.joints.add(stamp, names, positions, velocities)
+        return stored or problem
+
+    def start_tare(self) -> Optional[str]:
+        """
+        Average the next samples of measured - predicted as the new bias.
+
+        Returns
+        -------
+        str or None
+            Why the tare is refused, or None when it started; the outcome comes in the
+            ``tare`` field of a later :class:`SampleResult`.
+
+        """
+        if self.detector.active:
+            return 'a collision is active'
+        if self._tare is not None:
+            return 'a tare is already in progress'
+        self._tare = []
+        return None
+
+    def cancel_tare(self, reason: str) -> Optional[Tuple[bool, str]]:
+        """Abandon a tare in progress; returns its (failed) outcome, None if none ran."""
+        if self._tare is None:
+            return None
+        self._tare = None
+        return False, reason
+
+    def process(self, stamp: float, wrench: np.ndarray, frame_id: str = '') -> SampleResult:
+        """
+        Judge one wrench sample.
+
+        Parameters
+        ----------
+        stamp : float
+            s, the sample's stamp, in the joint states' clock.
+        wrench : numpy.ndarray
+            (6,) measured [force (N), moment (N m)] in the sensor frame.
+        frame_id : str
+            The reading's frame, checked against ``sensor_frame_id`` when that is set.
+
+        """
+        config = self.config
+        wrench = np.asarray(wrench, dtype=float)
+        fault = self._input_fault(stamp, wrench, frame_id)
+        if fault is not None:
+            return self._unknown(stamp, fault)
+        if config.saturation is not None and np.any(np.abs(wrench) >= config.saturation):
+            # The reading is clipped: the true load is unknown and at least this large.
+            self._settled_exceeded = True
+            active = self.detector.update(stamp, True, False)
+            return SampleResult(stamp=stamp, collision=True, contact=self.contact if active
+                                else None, fault='sensor saturated', onset=False)
+        self._last_stamp = stamp
+
+        state, problem = self.joints.state_at(stamp)
+        if state is None:
+            return self._unknown(stamp, problem)
+        dynamics = self.dynamics
+        predicted = dynamics.sensor_wrench(state.q, state.dq, state.ddq)
+        compensated = wrench - predicted - self.bias
+        sensitivity = np.abs(dynamics.acceleration_map(state.q))
+        thresholds = config.detection.thresholds + sensitivity @ state.ddq_uncertainty
+        exceeded = bool(np.any(np.abs(compensated) > thresholds))
+        calm = bool(np.all(np.abs(compensated) < config.detection.release_ratio * thresholds))
+
+        was_active = self.detector.active
+        self._pending.append((stamp, wrench))
+        if len(self._pending) > config.max_pending:
+            self._pending.popleft()
+        self._settle()
+        active = self.detector.update(stamp, exceeded or self._settled_exceeded,
+                                      calm and self._settled_calm)
+        onset = active and not was_active
+        if not active and self._settled_calm:
+            self._localizing = False
+            self.contact = None
+        tare = self._tare_step(wrench - predicted, active)
+        return SampleResult(stamp=stamp, collision=active, compensated=compensated,
+                            thresholds=thresholds, contact=self.contact if active else None,
+                            onset=onset, tare=tare)
+
+    def _input_fault(self, stamp: float, wrench: np.ndarray, frame_id: str) -> Optional[str]:
+        expected = self.config.sensor_frame_id
+        if expected and frame_id != expected:
+            return f'wrench in frame {frame_id!r}, expected {expected!r}'
+        if wrench.shape != (6,) or not np.all(np.isfinite(wrench)):
+            return 'wrench is not finite'
+        if not math.isfinite(stamp) or stamp <= 0.0:
+            return f'wrench stamp {stamp} is not a valid time'
+        if self._time_jumped_back(stamp, self._last_stamp):
+            self.reset()
+        elif stamp <= self._last_stamp:
+            return f'wrench stamp {stamp:.6f} s does not advance (last {self._last_stamp:.6f} s)'
+        return None
+
+    def _unknown(self, stamp: float, fault: str) -> SampleResult:
+        """Judge a sample whose state is unknown: unsafe when fail-safe."""
+        return SampleResult(stamp=stamp, collision=self.config.fail_safe or self.detector.active,
+                            contact=self.contact if self.detector.active else None,
+                            fault=fault)
+
+    def _settle(self):
+        """Judge queued samples whose centred joint-state window is complete."""
+        dynamics, config = self.dynamics, self.config
+        while self._pending and self.joints.covers(self._pending[0][0]):
+            stamp, wrench = self._pending.popleft()
+            state, _ = self.joints.state_at(stamp, centred=True)
+            if state is None:
+                continue
+            compensated = (wrench - dynamics.sensor_wrench(state.q, state.dq, state.ddq)
+                           - self.bias)
+            thresholds = (config.detection.thresholds
+                          + np.abs(dynamics.acceleration_map(state.q)) @ state.ddq_uncertainty)
+            magnitude = np.abs(compensated)
+            self._settled_exceeded = bool(np.any(magnitude > thresholds))
+            self._settled_calm = bool(np.all(
+                magnitude < config.detection.release_ratio * thresholds))
+            if self._settled_exceeded and not self._localizing:
+                # A contact begins: localize from its first settled frame on.
+                self.localizer.reset()
+                self._localizing = True
+            if self._localizing:
+                self.localizer.add(stamp, compensated, dynamics.sensor_M_links(state.q))
+                self.contact = self.localizer.estimate()
+
+    def _tare_step(self, offset: np.ndarray, active: bool) -> Optional[Tuple[bool, str]]:
+        if self._tare is None:
+            return None
+        if active:
+            return self.cancel_tare('a collision started during the tare')
+        self._tare.append(offset)
+        if len(self._tare) < self.config.tare_samples:
+            return None
+        self.bias = np.mean(self._tare, axis=0)
+        self._tare = None
+        return True, 'bias set from {} samples: force [{:.3f} {:.3f} {:.3f}] N, ' \
+            'moment [{:.4f} {:.4f} {:.4f}] N m'.format(self.config.tare_samples, *self.bias)
