@@ -53,7 +53,7 @@ class LocalizationConfig:
 
     method: str = 'least_squares'
     moment_noise: float = 0.01
-    max_line_uncertainty: float = 0.003
+    max_line_uncertainty: float = 0.005
     correlation_time: float = 0.02
     link_margin: float = 0.1
     residual_tolerance: float = 1.5
