@@ -91,13 +91,13 @@ class PushScore:
 
     @property
     def seed_force_error(self) -> float:
-        """The seed's ΔF_D: ||F_true| - |F_est|| / |F_true|, %."""
+        """Give the seed's ΔF_D: abs(|F_true| - |F_est|) / |F_true|, %."""
         true = float(np.linalg.norm(self.true_force))
         return 100.0 * abs(true - float(np.linalg.norm(self.force))) / true
 
     @property
     def seed_position_error(self) -> float:
-        """The seed's ΔP_D: sum of |component errors| / |P_true|, %."""
+        """Give the seed's ΔP_D: sum of abs(component errors) / |P_true|, %."""
         return 100.0 * float(np.sum(np.abs(self.point - self.true_point))) / self.distance
 
 
