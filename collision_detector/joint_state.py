@@ -151,6 +151,8 @@ class JointStateBuffer:
         self._positions = _Series(config.capacity, n)
         self._velocities = _Series(config.capacity, n)
         self._causal: Optional[Tuple[np.ndarray, np.ndarray]] = None
+        self._centred: tuple = (None, None, None)
+        self.version = 0
         self._order_cache: Tuple[Tuple[str, ...], Optional[np.ndarray]] = ((), None)
 
     def reset(self):
@@ -158,6 +160,7 @@ class JointStateBuffer:
         self._positions.clear()
         self._velocities.clear()
         self._causal = None
+        self.version += 1
 
     @property
     def latest_stamp(self) -> float:
@@ -213,6 +216,7 @@ class JointStateBuffer:
             self._velocities.append(stamp, velocity)
         self._positions.append(stamp, position)
         self._causal = None
+        self.version += 1
         return problem
 
     def _order(self, names: Tuple[str, ...]):
@@ -267,8 +271,11 @@ class JointStateBuffer:
             v_stamps = velocities.stamps
             window = _window(v_stamps, stamp - self.config.lookahead,
                              stamp + self.config.lookahead)
-            ddq, sigma = _slope(v_stamps[window], velocities.values[window])
-            uncertainty = 3.0 * sigma
+            key = (window.start, window.stop, self.version)
+            if self._centred[0] != key:
+                ddq, sigma = _slope(v_stamps[window], velocities.values[window])
+                self._centred = (key, ddq, 3.0 * sigma)
+            _, ddq, uncertainty = self._centred
         else:
             ddq, uncertainty = self._causal_fit()
         q = self._interpolate(positions, stamp, ddq, positions_series=True)

@@ -132,6 +132,8 @@ class Pipeline:
         self._localizing = False
         self._last_stamp = -math.inf
         self._tare: Optional[list] = None
+        self._sensitivity_version = -1
+        self._sensitivity_cache = np.zeros((6, dynamics.n))
 
     def reconfigure(self, config: PipelineConfig):
         """Take new detection thresholds and timing; the model and buffers are kept."""
@@ -223,11 +225,10 @@ class Pipeline:
         state, problem = self.joints.state_at(stamp)
         if state is None:
             return self._unknown(stamp, problem)
-        dynamics = self.dynamics
-        predicted = dynamics.sensor_wrench(state.q, state.dq, state.ddq)
+        predicted = self.dynamics.sensor_wrench(state.q, state.dq, state.ddq)
         compensated = wrench - predicted - self.bias
-        sensitivity = np.abs(dynamics.acceleration_map(state.q))
-        thresholds = config.detection.thresholds + sensitivity @ state.ddq_uncertainty
+        thresholds = config.detection.thresholds + self._sensitivity(state.q) \
+            @ state.ddq_uncertainty
         exceeded = bool(np.any(np.abs(compensated) > thresholds))
         calm = bool(np.all(np.abs(compensated) < config.detection.release_ratio * thresholds))
 
@@ -278,7 +279,7 @@ class Pipeline:
             compensated = (wrench - dynamics.sensor_wrench(state.q, state.dq, state.ddq)
                            - self.bias)
             thresholds = (config.detection.thresholds
-                          + np.abs(dynamics.acceleration_map(state.q)) @ state.ddq_uncertainty)
+                          + self._sensitivity(state.q) @ state.ddq_uncertainty)
             magnitude = np.abs(compensated)
             self._settled_exceeded = bool(np.any(magnitude > thresholds))
             self._settled_calm = bool(np.all(
@@ -290,6 +291,18 @@ class Pipeline:
             if self._localizing:
                 self.localizer.add(stamp, compensated, dynamics.sensor_M_links(state.q))
                 self.contact = self.localizer.estimate()
+
+    def _sensitivity(self, q: np.ndarray) -> np.ndarray:
+        """
+        Return |B|, the load's sensitivity to q̈ (6, n), refreshed once per joint state.
+
+        It only scales the threshold widening, and the pose moves little between two joint
+        states, so the pose of the sample that first asks after a new joint state serves.
+        """
+        if self._sensitivity_version != self.joints.version:
+            self._sensitivity_cache = np.abs(self.dynamics.acceleration_map(q))
+            self._sensitivity_version = self.joints.version
+        return self._sensitivity_cache
 
     def _tare_step(self, offset: np.ndarray, active: bool) -> Optional[Tuple[bool, str]]:
         if self._tare is None:
