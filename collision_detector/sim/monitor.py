@@ -113,10 +113,10 @@ class Monitor(Node):
             self.rows.append((self._push, None))
             return
         key = max(full)
-        self.rows.append((self._push, dict(
-            latency=self._detected_wall - self._push_wall, force=self._force[key],
-            true_force=self._true_force[key], point=self._point[key],
-            true_point=self._true_point[key])))
+        self.rows.append((self._push, {
+            'latency': self._detected_wall - self._push_wall, 'force': self._force[key],
+            'true_force': self._true_force[key], 'point': self._point[key],
+            'true_point': self._true_point[key]}))
 
 
 def watch(cell_process, cycles: int, row, header: str) -> int:
