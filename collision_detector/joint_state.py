@@ -163,6 +163,11 @@ class JointStateBuffer:
         self.version += 1
 
     @property
+    def stamps(self) -> np.ndarray:
+        """Stamps of the buffered joint states, oldest first, s (a view: do not keep)."""
+        return self._positions.stamps
+
+    @property
     def latest_stamp(self) -> float:
         """Stamp of the newest joint state, s; -inf when there is none."""
         return float(self._positions.stamps[-1]) if len(self._positions) else -math.inf

@@ -28,9 +28,10 @@ import numpy as np
 
 from .detection import CollisionDetector, DetectionConfig
 from .dynamics import RobotDynamics
-from .joint_state import JointStateBuffer, JointStateConfig
+from .joint_state import JointStateConfig
 from .localization import (ContactEstimate, LeastSquaresLocalizer, LocalizationConfig,
                            ProjectionLocalizer)
+from .prediction import LoadPredictor
 
 LOCALIZERS = {'least_squares': LeastSquaresLocalizer, 'projection': ProjectionLocalizer}
 
@@ -120,7 +121,7 @@ class Pipeline:
     def __init__(self, dynamics: RobotDynamics, config: PipelineConfig = PipelineConfig()):
         self.dynamics = dynamics
         self.config = config
-        self.joints = JointStateBuffer(dynamics.description.joint_names, config.joint_state)
+        self.predictor = LoadPredictor(dynamics, config.joint_state)
         self.detector = CollisionDetector(config.detection)
         localizer = LOCALIZERS[config.localization.method]
         self.localizer = localizer(dynamics.skeletons, config.localization)
@@ -132,8 +133,7 @@ class Pipeline:
         self._localizing = False
         self._last_stamp = -math.inf
         self._tare: Optional[list] = None
-        self._sensitivity_version = -1
-        self._sensitivity_cache = np.zeros((6, dynamics.n))
+        self._estimated_version = -1
 
     def reconfigure(self, config: PipelineConfig):
         """Take new detection thresholds and timing; the model and buffers are kept."""
@@ -142,7 +142,7 @@ class Pipeline:
 
     def reset(self):
         """Forget all time-dependent state (time jumped back); keep the bias."""
-        self.joints.reset()
+        self.predictor.reset()
         self.detector.reset()
         self.localizer.reset()
         self.contact = None
@@ -164,10 +164,10 @@ class Pipeline:
                         velocities: Sequence[float] = ()) -> Optional[str]:
         """Store a joint state (s, names, rad, rad/s); returns what was wrong, if anything."""
         problem = None
-        if self._time_jumped_back(stamp, self.joints.latest_stamp):
+        if self._time_jumped_back(stamp, self.predictor.joints.latest_stamp):
             self.reset()
             problem = 'joint state time jumped back; buffers reset'
-        stored = self.joints.add(stamp, names, positions, velocities)
+        stored = self.predictor.add(stamp, names, positions, velocities)
         return stored or problem
 
     def start_tare(self) -> Optional[str]:
@@ -222,13 +222,11 @@ class Pipeline:
                                 else None, fault='sensor saturated', onset=False)
         self._last_stamp = stamp
 
-        state, problem = self.joints.state_at(stamp)
-        if state is None:
-            return self._unknown(stamp, problem)
-        predicted = self.dynamics.sensor_wrench(state.q, state.dq, state.ddq)
+        predicted, widening = self.predictor.immediate(stamp)
+        if predicted is None:
+            return self._unknown(stamp, widening)
         compensated = wrench - predicted - self.bias
-        thresholds = config.detection.thresholds + self._sensitivity(state.q) \
-            @ state.ddq_uncertainty
+        thresholds = config.detection.thresholds + widening
         exceeded = bool(np.any(np.abs(compensated) > thresholds))
         calm = bool(np.all(np.abs(compensated) < config.detection.release_ratio * thresholds))
 
@@ -269,17 +267,17 @@ class Pipeline:
                             fault=fault)
 
     def _settle(self):
-        """Judge queued samples whose centred joint-state window is complete."""
-        dynamics, config = self.dynamics, self.config
-        while self._pending and self.joints.covers(self._pending[0][0]):
+        """Judge queued samples that settled predictions now cover; feed the localizer."""
+        predictor, config = self.predictor, self.config
+        added = False
+        while self._pending and self._pending[0][0] <= predictor.settled_until:
             stamp, wrench = self._pending.popleft()
-            state, _ = self.joints.state_at(stamp, centred=True)
-            if state is None:
+            settled = predictor.settled(stamp)
+            if settled is None:
                 continue
-            compensated = (wrench - dynamics.sensor_wrench(state.q, state.dq, state.ddq)
-                           - self.bias)
-            thresholds = (config.detection.thresholds
-                          + self._sensitivity(state.q) @ state.ddq_uncertainty)
+            load, widening, nearest = settled
+            compensated = wrench - load - self.bias
+            thresholds = config.detection.thresholds + widening
             magnitude = np.abs(compensated)
             self._settled_exceeded = bool(np.any(magnitude > thresholds))
             self._settled_calm = bool(np.all(
@@ -289,20 +287,13 @@ class Pipeline:
                 self.localizer.reset()
                 self._localizing = True
             if self._localizing:
-                self.localizer.add(stamp, compensated, dynamics.sensor_M_links(state.q))
-                self.contact = self.localizer.estimate()
-
-    def _sensitivity(self, q: np.ndarray) -> np.ndarray:
-        """
-        Return |B|, the load's sensitivity to q̈ (6, n), refreshed once per joint state.
-
-        It only scales the threshold widening, and the pose moves little between two joint
-        states, so the pose of the sample that first asks after a new joint state serves.
-        """
-        if self._sensitivity_version != self.joints.version:
-            self._sensitivity_cache = np.abs(self.dynamics.acceleration_map(q))
-            self._sensitivity_version = self.joints.version
-        return self._sensitivity_cache
+                self.localizer.add(stamp, compensated, predictor.poses(nearest))
+                added = True
+        version = predictor.joints.version
+        if added and version != self._estimated_version:
+            # Once per joint state is often enough: the point moves with the joints.
+            self.contact = self.localizer.estimate()
+            self._estimated_version = version
 
     def _tare_step(self, offset: np.ndarray, active: bool) -> Optional[Tuple[bool, str]]:
         if self._tare is None:

@@ -1,0 +1,176 @@
+"""
+The robot's predicted load on the sensor, evaluated at the joint-state rate.
+
+The information about the robot's motion arrives with the joint states (e.g. 500 Hz), not
+with the wrenches (1-7 kHz), so the dynamics are evaluated once per joint state and the
+result is interpolated to each wrench stamp. The load is smooth between two joint states
+(2 ms), so a straight line between them is exact to well below the sensor noise, and the
+cost per wrench sample no longer depends on the robot.
+
+Two predictions are kept, as :mod:`joint_state` explains:
+
+* ``immediate``: at each new joint state, from the causal q̈ estimate, with the threshold
+  widening |B| u that its uncertainty u calls for (B the load's sensitivity to q̈);
+  extrapolated along the line through the last two to a wrench stamp past the newest joint
+  state.
+* ``settled``: at each joint-state stamp once joint states reach ``lookahead`` past it, from
+  the centred q̈ estimate; interpolated between the two around a wrench stamp.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from .dynamics import RobotDynamics
+from .joint_state import JointStateBuffer, JointStateConfig
+
+
+@dataclass
+class Prediction:
+    """
+    Predicted sensor load at one joint-state stamp.
+
+    Attributes
+    ----------
+    stamp : float
+        s.
+    load : numpy.ndarray
+        (6,) predicted [force (N), moment about the sensor origin (N m)], sensor frame.
+    widening : numpy.ndarray
+        (6,) threshold widening for the q̈ uncertainty, N and N m.
+    q : numpy.ndarray
+        (n,) joint positions, rad.
+    poses : numpy.ndarray or None
+        (n + 1, 4, 4) link placements in the sensor frame, computed when first asked for.
+
+    """
+
+    stamp: float
+    load: np.ndarray
+    widening: np.ndarray
+    q: np.ndarray
+    poses: Optional[np.ndarray] = None
+
+
+def _between(before: Prediction, after: Prediction, stamp: float) -> Tuple[np.ndarray,
+                                                                           np.ndarray]:
+    """Load and widening on the line through two predictions, at ``stamp`` (s)."""
+    weight = (stamp - before.stamp) / (after.stamp - before.stamp)
+    return (before.load + weight * (after.load - before.load),
+            before.widening + weight * (after.widening - before.widening))
+
+
+class LoadPredictor:
+    """
+    Joint states in, predicted sensor load at any wrench stamp out.
+
+    Parameters
+    ----------
+    dynamics : RobotDynamics
+        The robot.
+    config : JointStateConfig
+        Buffer, windows and timeout.
+
+    """
+
+    def __init__(self, dynamics: RobotDynamics, config: JointStateConfig):
+        self.dynamics = dynamics
+        self.joints = JointStateBuffer(dynamics.description.joint_names, config)
+        self._immediate: deque = deque(maxlen=2)
+        self._settled: deque = deque(maxlen=max(8, config.capacity // 4))
+        self._sensitivity = np.zeros((6, dynamics.n))
+
+    @property
+    def config(self) -> JointStateConfig:
+        """The joint-state settings."""
+        return self.joints.config
+
+    def reset(self):
+        """Forget every joint state and prediction."""
+        self.joints.reset()
+        self._immediate.clear()
+        self._settled.clear()
+
+    @property
+    def settled_until(self) -> float:
+        """Newest stamp with a settled prediction, s (-inf: none)."""
+        return self._settled[-1].stamp if self._settled else -np.inf
+
+    def add(self, stamp: float, names: Sequence[str], positions: Sequence[float],
+            velocities: Sequence[float] = ()) -> Optional[str]:
+        """Store a joint state and predict at it; returns what was wrong, if anything."""
+        problem = self.joints.add(stamp, names, positions, velocities)
+        if self.joints.latest_stamp != stamp:
+            return problem
+        state, _ = self.joints.state_at(stamp)
+        if state is None:
+            return problem
+        self._sensitivity = np.abs(self.dynamics.acceleration_map(state.q))
+        self._immediate.append(self._predict(stamp, state))
+        self._settle_up_to(stamp - self.config.lookahead)
+        return problem
+
+    def _predict(self, stamp: float, state) -> Prediction:
+        load = self.dynamics.sensor_wrench(state.q, state.dq, state.ddq)
+        return Prediction(stamp=stamp, load=load.copy(),
+                          widening=self._sensitivity @ state.ddq_uncertainty, q=state.q)
+
+    def _settle_up_to(self, horizon: float):
+        """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
+        stamps = self.joints.stamps
+        start = int(np.searchsorted(stamps, self.settled_until, side='right'))
+        stop = int(np.searchsorted(stamps, horizon, side='right'))
+        for stamp in stamps[start:stop]:
+            state, _ = self.joints.state_at(float(stamp), centred=True)
+            if state is not None:
+                self._settled.append(self._predict(float(stamp), state))
+
+    def immediate(self, stamp: float):
+        """
+        Predicted load and widening at a wrench stamp from the newest joint states.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray) or (None, str)
+            (6,) load and (6,) widening, or None and why the robot's state is unknown.
+
+        """
+        if len(self._immediate) < 2:
+            return None, 'no joint states yet'
+        age = stamp - self.joints.latest_stamp
+        if age > self.config.timeout:
+            return None, f'joint states are {age * 1e3:.1f} ms older than the wrench'
+        before, after = self._immediate
+        if stamp < before.stamp - self.config.timeout:
+            return None, 'wrench is older than the buffered joint states'
+        return _between(before, after, stamp)
+
+    def settled(self, stamp: float) -> Optional[Tuple[np.ndarray, np.ndarray, Prediction]]:
+        """
+        Settled load, widening and nearest prediction at a wrench stamp.
+
+        Returns
+        -------
+        tuple or None
+            (6,) load, (6,) widening and the nearest :class:`Prediction` (whose poses serve
+            the localizer); None when the stamp is outside the settled predictions.
+
+        """
+        settled = self._settled
+        if len(settled) < 2 or not settled[0].stamp <= stamp <= settled[-1].stamp:
+            return None
+        # The sample usually sits between the two oldest predictions still needed.
+        while len(settled) > 2 and settled[1].stamp <= stamp:
+            settled.popleft()
+        before, after = settled[0], settled[1]
+        load, widening = _between(before, after, stamp)
+        nearest = before if stamp - before.stamp <= after.stamp - stamp else after
+        return load, widening, nearest
+
+    def poses(self, prediction: Prediction) -> np.ndarray:
+        """Link placements (n + 1, 4, 4) in the sensor frame at a prediction's stamp."""
+        if prediction.poses is None:
+            prediction.poses = self.dynamics.sensor_M_links(prediction.q)
+        return prediction.poses
