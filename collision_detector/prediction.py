@@ -84,7 +84,7 @@ class LoadPredictor:
 
     @property
     def config(self) -> JointStateConfig:
-        """The joint-state settings."""
+        """Return the joint-state settings."""
         return self.joints.config
 
     def reset(self):
