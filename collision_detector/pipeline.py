@@ -20,7 +20,7 @@ offline (tests, benchmarks) as fast as the machine allows.
 """
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from typing import Optional, Sequence, Tuple
 
@@ -136,9 +136,19 @@ class Pipeline:
         self._estimated_version = -1
 
     def reconfigure(self, config: PipelineConfig):
-        """Take new detection thresholds and timing; the model and buffers are kept."""
+        """
+        Take new settings at run time; the model, buffers and collision state are kept.
+
+        The localization method and the buffer capacity cannot change this way (they
+        shape the state): build a new pipeline for that.
+        """
+        if config.localization.method != self.config.localization.method:
+            raise ValueError('the localization method cannot change at run time')
+        capacity = self.config.joint_state.capacity
         self.config = config
         self.detector.config = config.detection
+        self.predictor.joints.config = replace(config.joint_state, capacity=capacity)
+        self.localizer.config = config.localization
 
     def reset(self):
         """Forget all time-dependent state (time jumped back); keep the bias."""
