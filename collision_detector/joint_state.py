@@ -109,14 +109,16 @@ class _Series:
 
 
 def _slope(stamps: np.ndarray, values: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Least-squares slope of values (m, n) over stamps (m,), and its standard error."""
-    tau = stamps - stamps.mean()
-    spread = float(tau @ tau)
-    slope = tau @ values / spread
-    if len(stamps) > 2:
-        residual = values - values.mean(axis=0) - np.outer(tau, slope)
-        sigma = np.sqrt(np.einsum('ij,ij->j', residual, residual)
-                        / ((len(stamps) - 2) * spread))
+    """Fit the least-squares slope of values (m, n) over stamps (m,), with its std error."""
+    # Written with dot products and sums: on windows of ~10 samples numpy's per-call
+    # overhead, not arithmetic, is the cost, and this runs several times per joint state.
+    m = stamps.shape[0]
+    tau = stamps - stamps.sum() / m
+    spread = float(tau.dot(tau))
+    slope = tau.dot(values) / spread
+    if m > 2:
+        residual = values - values.sum(axis=0) / m - tau[:, None] * slope
+        sigma = np.sqrt(np.einsum('ij,ij->j', residual, residual) / ((m - 2) * spread))
     else:
         sigma = np.zeros(values.shape[1])
     return slope, sigma
@@ -124,8 +126,8 @@ def _slope(stamps: np.ndarray, values: np.ndarray) -> Tuple[np.ndarray, np.ndarr
 
 def _window(stamps: np.ndarray, start: float, end: float) -> slice:
     """Select the samples with stamps in [start, end], at least the last three."""
-    lo = int(np.searchsorted(stamps, start - 1e-9))
-    hi = int(np.searchsorted(stamps, end + 1e-9, side='right'))
+    lo = int(stamps.searchsorted(start - 1e-9))
+    hi = int(stamps.searchsorted(end + 1e-9, side='right'))
     if hi - lo < 3:
         lo, hi = max(0, len(stamps) - 3), len(stamps)
     return slice(lo, hi)

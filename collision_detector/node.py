@@ -147,10 +147,6 @@ class CollisionDetectorNode(Node):
         self._config = params.read_pipeline_config(self)
         self._settings = params.read_node_settings(self)
         self.pipeline.reconfigure(self._config)
-        # Pipeline.reconfigure swaps the detection settings only; hand the other stages theirs
-        # (their capacities are unchanged: they are not parameters).
-        self.pipeline.joints.config = self._config.joint_state
-        self.pipeline.localizer.config = self._config.localization
         self.get_logger().info('parameters set: ' + ', '.join(
             f'{parameter.name}={parameter.value}' for parameter in changed))
 
@@ -258,7 +254,7 @@ class CollisionDetectorNode(Node):
             stopped = wrench_age > stop_age
             if stopped:
                 errors.append(f'wrench stream stopped: no wrench for {wrench_age:.2f} s')
-        if self._period_faults:
+        if self._period_faults or self._faulted:
             errors.append(f'{self._period_faults} of {self._period_wrenches} wrench samples '
                           f'faulted in the last {elapsed:.1f} s, last: {self._last_fault}')
         if self._period_joint_problems:

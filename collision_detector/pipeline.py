@@ -134,6 +134,7 @@ class Pipeline:
         self._last_stamp = -math.inf
         self._tare: Optional[list] = None
         self._estimated_version = -1
+        self._thresholds = config.detection.thresholds
 
     def reconfigure(self, config: PipelineConfig):
         """
@@ -146,6 +147,7 @@ class Pipeline:
             raise ValueError('the localization method cannot change at run time')
         capacity = self.config.joint_state.capacity
         self.config = config
+        self._thresholds = config.detection.thresholds
         self.detector.config = config.detection
         self.predictor.joints.config = replace(config.joint_state, capacity=capacity)
         self.localizer.config = config.localization
@@ -224,7 +226,7 @@ class Pipeline:
         fault = self._input_fault(stamp, wrench, frame_id)
         if fault is not None:
             return self._unknown(stamp, fault)
-        if config.saturation is not None and np.any(np.abs(wrench) >= config.saturation):
+        if config.saturation is not None and (np.abs(wrench) >= config.saturation).any():
             # The reading is clipped: the true load is unknown and at least this large.
             self._settled_exceeded = True
             active = self.detector.update(stamp, True, False)
@@ -236,9 +238,8 @@ class Pipeline:
         if predicted is None:
             return self._unknown(stamp, widening)
         compensated = wrench - predicted - self.bias
-        thresholds = config.detection.thresholds + widening
-        exceeded = bool(np.any(np.abs(compensated) > thresholds))
-        calm = bool(np.all(np.abs(compensated) < config.detection.release_ratio * thresholds))
+        thresholds = self._thresholds + widening
+        exceeded, calm = self._judge(compensated, thresholds)
 
         was_active = self.detector.active
         self._pending.append((stamp, wrench))
@@ -260,7 +261,8 @@ class Pipeline:
         expected = self.config.sensor_frame_id
         if expected and frame_id != expected:
             return f'wrench in frame {frame_id!r}, expected {expected!r}'
-        if wrench.shape != (6,) or not np.all(np.isfinite(wrench)):
+        # A NaN or an infinity anywhere makes the sum non-finite: one check, not six.
+        if wrench.shape != (6,) or not math.isfinite(float(wrench.sum())):
             return 'wrench is not finite'
         if not math.isfinite(stamp) or stamp <= 0.0:
             return f'wrench stamp {stamp} is not a valid time'
@@ -278,7 +280,7 @@ class Pipeline:
 
     def _settle(self):
         """Judge queued samples that settled predictions now cover; feed the localizer."""
-        predictor, config = self.predictor, self.config
+        predictor = self.predictor
         added = False
         while self._pending and self._pending[0][0] <= predictor.settled_until:
             stamp, wrench = self._pending.popleft()
@@ -287,11 +289,8 @@ class Pipeline:
                 continue
             load, widening, nearest = settled
             compensated = wrench - load - self.bias
-            thresholds = config.detection.thresholds + widening
-            magnitude = np.abs(compensated)
-            self._settled_exceeded = bool(np.any(magnitude > thresholds))
-            self._settled_calm = bool(np.all(
-                magnitude < config.detection.release_ratio * thresholds))
+            self._settled_exceeded, self._settled_calm = self._judge(
+                compensated, self._thresholds + widening)
             if self._settled_exceeded and not self._localizing:
                 # A contact begins: localize from its first settled frame on.
                 self.localizer.reset()
@@ -304,6 +303,12 @@ class Pipeline:
             # Once per joint state is often enough: the point moves with the joints.
             self.contact = self.localizer.estimate()
             self._estimated_version = version
+
+    def _judge(self, compensated: np.ndarray, thresholds: np.ndarray) -> Tuple[bool, bool]:
+        """Return (some axis exceeds its threshold, every axis is inside the release band)."""
+        magnitude = np.abs(compensated)
+        return (bool((magnitude > thresholds).any()),
+                bool((magnitude < self.config.detection.release_ratio * thresholds).all()))
 
     def _tare_step(self, offset: np.ndarray, active: bool) -> Optional[Tuple[bool, str]]:
         if self._tare is None:
