@@ -16,6 +16,7 @@ Without velocities, q̇ is the backward difference of successive positions, stam
 midpoint of the two samples (where a difference is exact for a quadratic motion).
 """
 
+from collections import deque
 from dataclasses import dataclass
 import math
 from typing import Optional, Sequence, Tuple
@@ -153,7 +154,8 @@ class JointStateBuffer:
         self._positions = _Series(config.capacity, n)
         self._velocities = _Series(config.capacity, n)
         self._causal: Optional[Tuple[np.ndarray, np.ndarray]] = None
-        self._centred: tuple = (None, None, None)
+        self._fits: dict = {}
+        self._history: deque = deque(maxlen=128)
         self.version = 0
         self._order_cache: Tuple[Tuple[str, ...], Optional[np.ndarray]] = ((), None)
 
@@ -162,6 +164,8 @@ class JointStateBuffer:
         self._positions.clear()
         self._velocities.clear()
         self._causal = None
+        self._fits.clear()
+        self._history.clear()
         self.version += 1
 
     @property
@@ -223,6 +227,7 @@ class JointStateBuffer:
             self._velocities.append(stamp, velocity)
         self._positions.append(stamp, position)
         self._causal = None
+        self._fits.clear()
         self.version += 1
         return problem
 
@@ -278,35 +283,49 @@ class JointStateBuffer:
             v_stamps = velocities.stamps
             window = _window(v_stamps, stamp - self.config.lookahead,
                              stamp + self.config.lookahead)
-            key = (window.start, window.stop, self.version)
-            if self._centred[0] != key:
-                ddq, sigma = _slope(v_stamps[window], velocities.values[window])
-                self._centred = (key, ddq, 3.0 * sigma)
-            _, ddq, uncertainty = self._centred
+            ddq, sigma = self._fit(window)
+            uncertainty = 3.0 * sigma
         else:
             ddq, uncertainty = self._causal_fit()
         q = self._interpolate(positions, stamp, ddq, positions_series=True)
         dq = self._interpolate(velocities, stamp, ddq, positions_series=False)
         return KinematicState(q=q, dq=dq, ddq=ddq, ddq_uncertainty=uncertainty, age=age), None
 
+    def _fit(self, window: slice) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Fit q̈ over a window of the velocity samples, once per window and sample set.
+
+        With ``lookahead`` = ``accel_window`` / 2, the centred window of the stamp
+        ``lookahead`` before the newest sample is the causal window of the newest sample:
+        one fit per joint state then serves both predictions.
+        """
+        key = (window.start, window.stop)
+        fit = self._fits.get(key)
+        if fit is None:
+            velocities = self._velocities
+            fit = _slope(velocities.stamps[window], velocities.values[window])
+            self._fits[key] = fit
+        return fit
+
     def _causal_fit(self) -> Tuple[np.ndarray, np.ndarray]:
         """
-        q̈ over the newest ``accel_window`` of q̇, and its error bound (cached per sample).
+        Fit q̈ over the newest ``accel_window`` of q̇, with its error bound.
 
         The slope lags q̈ by about half a window; its error is bounded by how much q̈
-        changes over that lag, estimated by the change since the previous window.
+        changes over that lag, estimated by the change since the fit one window ago.
         """
         if self._causal is None:
-            v_stamps, v_values = self._velocities.stamps, self._velocities.values
+            v_stamps = self._velocities.stamps
             window = self.config.accel_window
-            end = v_stamps[-1]
-            recent = _window(v_stamps, end - window, end)
-            ddq, sigma = _slope(v_stamps[recent], v_values[recent])
-            older = _window(v_stamps, end - 2.0 * window, end - window)
+            end = float(v_stamps[-1])
+            ddq, sigma = self._fit(_window(v_stamps, end - window, end))
+            history = self._history
+            while len(history) > 1 and history[1][0] <= end - window + 1e-9:
+                history.popleft()
             change = np.zeros_like(ddq)
-            if older.stop - older.start >= 3 and older.stop <= recent.start + 1:
-                previous, _ = _slope(v_stamps[older], v_values[older])
-                change = np.abs(ddq - previous)
+            if history and history[0][0] <= end - window + 1e-9:
+                change = np.abs(ddq - history[0][1])
+            history.append((end, ddq))
             self._causal = (ddq, self.config.uncertainty_gain * change + 3.0 * sigma)
         return self._causal
 

@@ -24,6 +24,7 @@ from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -101,7 +102,9 @@ class CollisionDetectorNode(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(WrenchStamped, 'wrench', self._on_wrench, SENSOR_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, SENSOR_QOS)
-        self.create_service(Trigger, '~/tare', self._on_tare)
+        # A group of its own: the awaiting tare holds it, the inputs and timers stay served.
+        self.create_service(Trigger, '~/tare', self._on_tare,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(self._settings.diagnostics_period, self._publish_diagnostics)
 
         # Reused output messages (publish serializes at once).
