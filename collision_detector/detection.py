@@ -7,6 +7,10 @@ around the threshold while a push builds up or fades, and a single spike raises 
 collision starts once some axis has exceeded its threshold for ``debounce_time`` without a
 break, and ends once every axis has stayed below ``release_ratio`` times its threshold for
 ``release_time``.
+
+The pipeline judges each sample twice (at once, and settled 10 ms later), so the decision
+takes two streams, each debounced on its own stamps: a collision starts when either has
+exceeded long enough, and ends when both have been calm long enough.
 """
 
 from dataclasses import dataclass, field
@@ -43,33 +47,69 @@ class DetectionConfig:
 
     @property
     def thresholds(self) -> np.ndarray:
-        """(6,) thresholds [δ_f, δ_m] per axis, N and N m."""
+        """Return the (6,) thresholds [δ_f, δ_m] per axis, N and N m."""
         return np.concatenate((self.force_threshold, self.torque_threshold))
 
 
 def exceeds(wrench: np.ndarray, thresholds: np.ndarray) -> bool:
-    """Seed's S: whether any component of a (6,) wrench lies outside ±thresholds."""
-    return bool(np.any(np.abs(wrench) > thresholds))
+    """Evaluate the seed's S: whether a (6,) wrench lies outside ±thresholds on any axis."""
+    return bool((np.abs(wrench) > thresholds).any())
+
+
+class _Stream:
+    """How long one stream of samples has been exceeding, and calm, on its own stamps."""
+
+    def __init__(self):
+        self.exceed_since = math.nan
+        self.calm_since = -math.inf
+        self.stamp = -math.inf
+
+    def update(self, stamp: float, exceeded: bool, calm: bool):
+        if not exceeded:
+            self.exceed_since = math.nan
+        elif math.isnan(self.exceed_since):
+            self.exceed_since = stamp
+        if not calm:
+            self.calm_since = math.nan
+        elif math.isnan(self.calm_since):
+            self.calm_since = stamp
+        self.stamp = stamp
+
+    def exceeding(self, duration: float) -> bool:
+        """Whether it has exceeded for at least ``duration`` (s), up to its last stamp."""
+        return self.stamp - self.exceed_since >= duration - 1e-9
+
+    def calm(self, duration: float) -> bool:
+        """Whether it has been calm for at least ``duration`` (s); a stream not fed is."""
+        if self.calm_since == -math.inf:
+            return True
+        return self.stamp - self.calm_since >= duration - 1e-9
 
 
 class CollisionDetector:
-    """Debounced, hysteretic collision state; the only state of the decision."""
+    """Debounced, hysteretic collision state: the only state of the decision."""
 
     def __init__(self, config: DetectionConfig):
         self.config = config
-        self.active = False
-        self._exceed_since = math.nan
-        self._calm_since = math.nan
+        self.reset()
 
     def reset(self):
         """Back to "no collision", forgetting partial exceedances."""
         self.active = False
-        self._exceed_since = math.nan
-        self._calm_since = math.nan
+        self._immediate = _Stream()
+        self._settled = _Stream()
+
+    def update_settled(self, stamp: float, exceeded: bool, calm: bool):
+        """
+        Take one sample of the settled stream (its own, older, stamps).
+
+        It counts at the next :meth:`update`, which makes the decision.
+        """
+        self._settled.update(stamp, exceeded, calm)
 
     def update(self, stamp: float, exceeded: bool, calm: bool) -> bool:
         """
-        Advance the state with one sample.
+        Take one sample of the immediate stream and decide.
 
         Parameters
         ----------
@@ -87,18 +127,10 @@ class CollisionDetector:
 
         """
         config = self.config
-        if exceeded:
-            if math.isnan(self._exceed_since):
-                self._exceed_since = stamp
-        else:
-            self._exceed_since = math.nan
-        if calm:
-            if math.isnan(self._calm_since):
-                self._calm_since = stamp
-        else:
-            self._calm_since = math.nan
+        self._immediate.update(stamp, exceeded, calm)
+        streams = (self._immediate, self._settled)
         if not self.active:
-            self.active = exceeded and stamp - self._exceed_since >= config.debounce_time - 1e-9
-        elif calm and stamp - self._calm_since >= config.release_time - 1e-9:
+            self.active = any(s.exceeding(config.debounce_time) for s in streams)
+        elif all(s.calm(config.release_time) for s in streams):
             self.active = False
         return self.active

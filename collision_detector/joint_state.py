@@ -16,7 +16,6 @@ Without velocities, q̇ is the backward difference of successive positions, stam
 midpoint of the two samples (where a difference is exact for a quadratic motion).
 """
 
-from collections import deque
 from dataclasses import dataclass
 import math
 from typing import Optional, Sequence, Tuple
@@ -40,7 +39,11 @@ class JointStateConfig:
     capacity : int
         Samples kept (bounded memory).
     uncertainty_gain : float
-        Factor on the recent change of the causal q̈ estimate, taken as its error bound.
+        Factor on the recent change of the causal q̈ estimate, part of its error bound.
+    max_jerk : float
+        rad/s^3; bound on |d q̈ / dt| of the robot's motion (its controller's jerk limit).
+        The causal slope is a weighted average of q̈ over the window, so its error at the
+        window's end plus ``age`` is at most max_jerk (accel_window / 2 + age).
 
     """
 
@@ -49,6 +52,7 @@ class JointStateConfig:
     lookahead: float = 0.01
     capacity: int = 256
     uncertainty_gain: float = 2.0
+    max_jerk: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -155,7 +159,6 @@ class JointStateBuffer:
         self._velocities = _Series(config.capacity, n)
         self._causal: Optional[Tuple[np.ndarray, np.ndarray]] = None
         self._fits: dict = {}
-        self._history: deque = deque(maxlen=128)
         self.version = 0
         self._order_cache: Tuple[Tuple[str, ...], Optional[np.ndarray]] = ((), None)
 
@@ -165,7 +168,6 @@ class JointStateBuffer:
         self._velocities.clear()
         self._causal = None
         self._fits.clear()
-        self._history.clear()
         self.version += 1
 
     @property
@@ -286,7 +288,11 @@ class JointStateBuffer:
             ddq, sigma = self._fit(window)
             uncertainty = 3.0 * sigma
         else:
-            ddq, uncertainty = self._causal_fit()
+            fit = self._causal_fit()
+            if fit is None:
+                return None, 'joint-state history too short to bound q̈'
+            ddq, uncertainty = fit
+            uncertainty = uncertainty + self.config.max_jerk * max(age, 0.0)
         q = self._interpolate(positions, stamp, ddq, positions_series=True)
         dq = self._interpolate(velocities, stamp, ddq, positions_series=False)
         return KinematicState(q=q, dq=dq, ddq=ddq, ddq_uncertainty=uncertainty, age=age), None
@@ -307,26 +313,26 @@ class JointStateBuffer:
             self._fits[key] = fit
         return fit
 
-    def _causal_fit(self) -> Tuple[np.ndarray, np.ndarray]:
+    def _causal_fit(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
         """
-        Fit q̈ over the newest ``accel_window`` of q̇, with its error bound.
+        Fit q̈ over the newest ``accel_window`` of q̇, with its error bound at the window end.
 
-        The slope lags q̈ by about half a window; its error is bounded by how much q̈
-        changes over that lag, estimated by the change since the fit one window ago.
+        The slope lags q̈ by half a window. Its error is bounded by max_jerk times that lag,
+        plus, for motions beyond max_jerk, the change since the fit one window ago (times
+        ``uncertainty_gain``), plus 3σ of the fit. None until the buffer holds most of two
+        windows: before, nothing bounds the error.
         """
         if self._causal is None:
             v_stamps = self._velocities.stamps
             window = self.config.accel_window
             end = float(v_stamps[-1])
+            if v_stamps[0] > end - 2.0 * window + 0.5 * window:
+                return None
             ddq, sigma = self._fit(_window(v_stamps, end - window, end))
-            history = self._history
-            while len(history) > 1 and history[1][0] <= end - window + 1e-9:
-                history.popleft()
-            change = np.zeros_like(ddq)
-            if history and history[0][0] <= end - window + 1e-9:
-                change = np.abs(ddq - history[0][1])
-            history.append((end, ddq))
-            self._causal = (ddq, self.config.uncertainty_gain * change + 3.0 * sigma)
+            previous, _ = self._fit(_window(v_stamps, end - 2.0 * window, end - window))
+            config = self.config
+            self._causal = (ddq, config.uncertainty_gain * np.abs(ddq - previous)
+                            + config.max_jerk * 0.5 * window + 3.0 * sigma)
         return self._causal
 
     def _interpolate(self, series: _Series, stamp: float, ddq: np.ndarray,

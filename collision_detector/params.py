@@ -99,6 +99,9 @@ class Spec:
 
 
 _INF = math.inf
+# The pipeline's settings default to the core's own defaults.
+_DETECTION, _JOINT_STATE = DetectionConfig(), JointStateConfig()
+_LOCALIZATION, _PIPELINE = LocalizationConfig(), PipelineConfig()
 SPECS: Tuple[Spec, ...] = (
     # The robot model (read-only: the dynamic model is built from it once).
     Spec('joint_names', _T.STRING_ARRAY, 'the n moving joints, base to tip', True),
@@ -128,7 +131,7 @@ SPECS: Tuple[Spec, ...] = (
          'far end of the last link in its D-H frame, m (3 values); closes the kinematic '
          'skeleton used by the localization; not given: twice the last link centre of mass',
          True),
-    Spec('localization.method', 'least_squares',
+    Spec('localization.method', _LOCALIZATION.method,
          "contact-point method: 'least_squares' or 'projection' (the seed's)", True),
     # The sensor input.
     Spec('sensor.frame_id', '',
@@ -138,47 +141,47 @@ SPECS: Tuple[Spec, ...] = (
          'sensor range per axis, N and N m (6 values: fx, fy, fz, mx, my, mz); a reading at '
          'or beyond it is a collision; not given: no saturation check'),
     # Detection.
-    Spec('detection.force_threshold', [0.4923] * 3,
+    Spec('detection.force_threshold', _DETECTION.force_threshold.tolist(),
          'collision threshold on each compensated force axis, N (3 values, > 0)'),
-    Spec('detection.torque_threshold', [0.05] * 3,
+    Spec('detection.torque_threshold', _DETECTION.torque_threshold.tolist(),
          'collision threshold on each compensated moment axis, N m (3 values, > 0)'),
-    Spec('detection.debounce_time', 0.002,
+    Spec('detection.debounce_time', _DETECTION.debounce_time,
          'an exceedance must last this long to start a collision, s', at_least=0.0,
          at_most=_INF),
-    Spec('detection.release_time', 0.05,
+    Spec('detection.release_time', _DETECTION.release_time,
          'every axis must stay within the release band this long to end a collision, s',
          at_least=0.0, at_most=_INF),
-    Spec('detection.release_ratio', 0.5,
+    Spec('detection.release_ratio', _DETECTION.release_ratio,
          'release band as a fraction of the thresholds, in (0, 1]', at_least=0.0, at_most=1.0),
     # Joint states.
-    Spec('joint_state_timeout', 0.05,
+    Spec('joint_state_timeout', _JOINT_STATE.timeout,
          'joint states older than this, relative to the wrench stamp, cannot be used, s',
          at_least=0.0, at_most=_INF),
-    Spec('joint_state.accel_window', 0.02,
+    Spec('joint_state.accel_window', _JOINT_STATE.accel_window,
          'window over which the joint accelerations are fitted from the velocities, s',
          at_least=0.0, at_most=_INF),
-    Spec('joint_state.lookahead', 0.01,
+    Spec('joint_state.lookahead', _JOINT_STATE.lookahead,
          'how far past a wrench stamp joint states are awaited for the settled check, s',
          at_least=0.0, at_most=_INF),
-    Spec('joint_state.uncertainty_gain', 2.0,
+    Spec('joint_state.uncertainty_gain', _JOINT_STATE.uncertainty_gain,
          'factor on the recent change of the causal acceleration estimate, taken as its '
          'error bound (widens the immediate thresholds)', at_least=0.0, at_most=_INF),
-    Spec('fail_safe', True,
+    Spec('fail_safe', _PIPELINE.fail_safe,
          'report a collision while the robot state is unknown (no, stale or invalid joint '
          'states)'),
     # Localization.
-    Spec('localization.moment_noise', 0.01,
+    Spec('localization.moment_noise', _LOCALIZATION.moment_noise,
          'floor of the moment residual per frame, N m', at_least=0.0, at_most=_INF),
-    Spec('localization.max_line_uncertainty', 0.003,
+    Spec('localization.max_line_uncertainty', _LOCALIZATION.max_line_uncertainty,
          'largest standard error along the line of action of a well-conditioned contact '
          'point, m', at_least=0.0, at_most=_INF),
-    Spec('localization.correlation_time', 0.02,
+    Spec('localization.correlation_time', _LOCALIZATION.correlation_time,
          'compensation errors stay correlated this long, s', at_least=0.0, at_most=_INF),
-    Spec('localization.link_margin', 0.1,
+    Spec('localization.link_margin', _LOCALIZATION.link_margin,
          'how far from its skeleton a contact may lie and still count as on that link, m',
          at_least=0.0, at_most=_INF),
     # Node services and outputs.
-    Spec('tare.samples', 100, 'wrench samples averaged by ~/tare', at_least=1,
+    Spec('tare.samples', _PIPELINE.tare_samples, 'wrench samples averaged by ~/tare', at_least=1,
          at_most=1_000_000),
     Spec('tare.timeout', 5.0, 'a tare fails when it has not completed within this time, s',
          at_least=0.0, at_most=_INF),
@@ -234,7 +237,8 @@ def declare(node: Node) -> None:
         except InvalidParameterTypeException:
             given = overrides.get(spec.name)
             got = '' if given is None else f', got {given.value!r} ({given.type_.name})'
-            raise ParameterError(spec.name, f'must be {_TYPE_WORDS[spec.value_type]}{got}') from None
+            words = _TYPE_WORDS[spec.value_type]
+            raise ParameterError(spec.name, f'must be {words}{got}') from None
         except InvalidParameterValueException:
             given = overrides.get(spec.name)
             got = '' if given is None else f', got {given.value!r}'

@@ -128,7 +128,6 @@ class Pipeline:
         self.bias = np.zeros(6)
         self.contact: Optional[ContactEstimate] = None
         self._pending: deque = deque()
-        self._settled_exceeded = False
         self._settled_calm = True
         self._localizing = False
         self._last_stamp = -math.inf
@@ -159,7 +158,6 @@ class Pipeline:
         self.localizer.reset()
         self.contact = None
         self._pending.clear()
-        self._settled_exceeded = False
         self._settled_calm = True
         self._localizing = False
         self._last_stamp = -math.inf
@@ -170,7 +168,7 @@ class Pipeline:
         return self.detector.active
 
     def _time_jumped_back(self, stamp: float, latest: float) -> bool:
-        return stamp < latest - max(self.config.joint_state.timeout, 0.1)
+        return stamp < latest - self.config.joint_state.timeout
 
     def add_joint_state(self, stamp: float, names: Sequence[str], positions: Sequence[float],
                         velocities: Sequence[float] = ()) -> Optional[str]:
@@ -228,7 +226,6 @@ class Pipeline:
             return self._unknown(stamp, fault)
         if config.saturation is not None and (np.abs(wrench) >= config.saturation).any():
             # The reading is clipped: the true load is unknown and at least this large.
-            self._settled_exceeded = True
             active = self.detector.update(stamp, True, False)
             return SampleResult(stamp=stamp, collision=True, contact=self.contact if active
                                 else None, fault='sensor saturated', onset=False)
@@ -246,8 +243,7 @@ class Pipeline:
         if len(self._pending) > config.max_pending:
             self._pending.popleft()
         self._settle()
-        active = self.detector.update(stamp, exceeded or self._settled_exceeded,
-                                      calm and self._settled_calm)
+        active = self.detector.update(stamp, exceeded, calm)
         onset = active and not was_active
         if not active and self._settled_calm:
             self._localizing = False
@@ -289,9 +285,9 @@ class Pipeline:
                 continue
             load, widening, nearest = settled
             compensated = wrench - load - self.bias
-            self._settled_exceeded, self._settled_calm = self._judge(
-                compensated, self._thresholds + widening)
-            if self._settled_exceeded and not self._localizing:
+            exceeded, self._settled_calm = self._judge(compensated, self._thresholds + widening)
+            self.detector.update_settled(stamp, exceeded, self._settled_calm)
+            if exceeded and not self._localizing:
                 # A contact begins: localize from its first settled frame on.
                 self.localizer.reset()
                 self._localizing = True

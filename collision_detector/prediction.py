@@ -81,6 +81,7 @@ class LoadPredictor:
         self._immediate: deque = deque(maxlen=2)
         self._settled: deque = deque(maxlen=max(8, config.capacity // 4))
         self._sensitivity = np.zeros((6, dynamics.n))
+        self._jerk_widening = np.zeros(6)
 
     @property
     def config(self) -> JointStateConfig:
@@ -109,7 +110,8 @@ class LoadPredictor:
             return problem
         self._sensitivity = np.abs(self.dynamics.acceleration_map(state.q))
         self._immediate.append(self._predict(stamp, state))
-        self._settle_up_to(stamp - self.config.lookahead)
+        self._jerk_widening = self._sensitivity.sum(axis=1) * self.config.max_jerk
+        self._settle_up_to(stamp - self.config.lookahead + 1e-9)
         return problem
 
     def _predict(self, stamp: float, state) -> Prediction:
@@ -145,7 +147,11 @@ class LoadPredictor:
         before, after = self._immediate
         if stamp < before.stamp - self.config.timeout:
             return None, 'wrench is older than the buffered joint states'
-        return _between(before, after, stamp)
+        load, widening = _between(before, after, stamp)
+        if age > 0.0:
+            # Past the newest joint state the causal q̈ lags by ``age`` more.
+            widening = widening + self._jerk_widening * age
+        return load, widening
 
     def settled(self, stamp: float) -> Optional[Tuple[np.ndarray, np.ndarray, Prediction]]:
         """
