@@ -43,7 +43,8 @@ class JointStateConfig:
     max_jerk : float
         rad/s^3; bound on |d q̈ / dt| of the robot's motion (its controller's jerk limit).
         The causal slope is a weighted average of q̈ over the window, so its error at the
-        window's end plus ``age`` is at most max_jerk (accel_window / 2 + age).
+        window's centre is at most max_jerk |stamp - centre|: max_jerk (accel_window / 2 +
+        age) for a stamp ``age`` past the newest velocity sample.
 
     """
 
@@ -292,7 +293,11 @@ class JointStateBuffer:
             if fit is None:
                 return None, 'joint-state history too short to bound q̈'
             ddq, uncertainty = fit
-            uncertainty = uncertainty + self.config.max_jerk * max(age, 0.0)
+            # The slope is a q̈ average centred mid-window: the jerk bound grows with the
+            # distance from that centre (velocity samples, which lag half a sample when
+            # derived from positions).
+            lag = stamp - (float(velocities.stamps[-1]) - 0.5 * self.config.accel_window)
+            uncertainty = uncertainty + self.config.max_jerk * abs(lag)
         q = self._interpolate(positions, stamp, ddq, positions_series=True)
         dq = self._interpolate(velocities, stamp, ddq, positions_series=False)
         return KinematicState(q=q, dq=dq, ddq=ddq, ddq_uncertainty=uncertainty, age=age), None
@@ -317,8 +322,9 @@ class JointStateBuffer:
         """
         Fit q̈ over the newest ``accel_window`` of q̇, with its error bound at the window end.
 
-        The slope lags q̈ by half a window. Its error is bounded by max_jerk times that lag,
-        plus, for motions beyond max_jerk, the change since the fit one window ago (times
+        The slope lags q̈ by half a window; :meth:`state_at` bounds that by max_jerk times
+        the lag. The bound returned here is the part that does not depend on the stamp:
+        for motions beyond max_jerk, the change since the fit one window ago (times
         ``uncertainty_gain``), plus 3σ of the fit. None until the buffer holds most of two
         windows: before, nothing bounds the error.
         """
@@ -332,7 +338,7 @@ class JointStateBuffer:
             previous, _ = self._fit(_window(v_stamps, end - 2.0 * window, end - window))
             config = self.config
             self._causal = (ddq, config.uncertainty_gain * np.abs(ddq - previous)
-                            + config.max_jerk * 0.5 * window + 3.0 * sigma)
+                            + 3.0 * sigma)
         return self._causal
 
     def _interpolate(self, series: _Series, stamp: float, ddq: np.ndarray,

@@ -7,6 +7,7 @@ theory.
 """
 
 import math
+from types import SimpleNamespace
 
 from collision_detector.joint_state import JointStateBuffer
 from collision_detector.joint_state import JointStateConfig
@@ -19,6 +20,9 @@ H = 0.002  # 500 Hz
 V0 = np.array([0.3, -0.2, 0.05])
 Q0 = np.array([0.1, -0.4, 1.2])
 A = np.array([0.3491, 0.1746, -0.4363])
+# Samples at 500 Hz that reach well past the causal warm-up (1.5 accel windows = 30 ms).
+HISTORY = 25
+WARM_UP_REASON = 'joint-state history too short to bound q̈'
 
 
 def _quadratic(t):
@@ -58,7 +62,7 @@ def _ramp(amplitude, duration, start):
 def test_names_in_any_order_and_extra_joints_map_by_name():
     buffer = JointStateBuffer(NAMES)
     rng = np.random.default_rng(1)
-    for k in range(8):
+    for k in range(HISTORY):
         t = T0 + H * k
         q, dq = _quadratic(t)
         names = ['extra_a', 'j1', 'j2', 'j3', 'extra_b']
@@ -68,7 +72,7 @@ def test_names_in_any_order_and_extra_joints_map_by_name():
         names = [names[i] for i in order]
         assert buffer.add(t, names, [values[n][0] for n in names],
                           [values[n][1] for n in names]) is None
-    stamp = T0 + H * 7
+    stamp = T0 + H * (HISTORY - 1)
     state, reason = buffer.state_at(stamp)
     assert reason is None
     q, dq = _quadratic(stamp)
@@ -90,7 +94,7 @@ def _bad_messages(q, dq):
 @pytest.mark.parametrize('case', sorted(_bad_messages(Q0, V0)))
 def test_bad_message_is_reported_and_not_stored(case):
     buffer = JointStateBuffer(NAMES)
-    stamps = _feed(buffer, _quadratic, 5)
+    stamps = _feed(buffer, _quadratic, HISTORY)
     t = stamps[-1] + H
     q, dq = _quadratic(t)
     names, positions, velocities = _bad_messages(q, dq)[case]
@@ -99,7 +103,8 @@ def test_bad_message_is_reported_and_not_stored(case):
     assert buffer.latest_stamp == stamps[-1]
     # Not stored: the same stamp is still free, and the state there is still extrapolated
     # from the good samples (a stored NaN or wrong value would show).
-    state, _ = buffer.state_at(t)
+    state, reason = buffer.state_at(t)
+    assert reason is None
     np.testing.assert_allclose(state.q, q, atol=1e-12)
     assert buffer.add(t, NAMES, q, dq) is None
     assert buffer.latest_stamp == t
@@ -108,7 +113,7 @@ def test_bad_message_is_reported_and_not_stored(case):
 @pytest.mark.parametrize('bad', ['short', 'long', 'nan', 'inf'])
 def test_bad_velocities_fall_back_to_positions(bad):
     buffer = JointStateBuffer(NAMES)
-    for k in range(12):
+    for k in range(HISTORY):
         t = T0 + H * k
         q, dq = _quadratic(t)
         if k % 3 == 1:
@@ -120,7 +125,7 @@ def test_bad_velocities_fall_back_to_positions(bad):
             assert buffer.latest_stamp == t  # positions used
         else:
             assert buffer.add(t, NAMES, q, dq) is None
-    for stamp in T0 + np.linspace(3 * H, 11 * H, 41):
+    for stamp in T0 + np.linspace(3 * H, (HISTORY - 1) * H, 85):
         state, reason = buffer.state_at(stamp)
         assert reason is None
         np.testing.assert_allclose(state.dq, _quadratic(stamp)[1], atol=1e-9)
@@ -198,16 +203,18 @@ def test_positions_only_recover_velocity_and_acceleration_of_quadratic_motion():
                 np.testing.assert_allclose(state.q, q, atol=1e-9)
 
 
-def _ramp_run(noise, seed=4):
-    """Feed a q̈ ramp live; return stamps, truth, causal and centred estimates."""
-    amplitude, duration, start = 0.4363, 0.05, T0 + 0.1
+def _ramp_run(noise, seed=4, duration=0.05, config=JointStateConfig()):
+    """Feed a q̈ ramp live; return the truth, both estimates, the bound and the phases."""
+    amplitude, start = 0.4363, T0 + 0.1
     motion = _ramp(amplitude, duration, start)
     rng = np.random.default_rng(seed)
-    buffer = JointStateBuffer(['j'])
+    buffer = JointStateBuffer(['j'], config)
     joint_stamps = T0 + H * np.arange(150)
-    wrench_stamps = T0 + 0.02 + 0.00031 + 0.001 * np.arange(230)
+    # The wrenches start once the causal warm-up (30 ms of history) is over.
+    wrench_stamps = T0 + 0.04 + 0.00031 + 0.001 * np.arange(210)
     causal = []
     causal_bound = []
+    ages = []
     j = 0
     for stamp in wrench_stamps:
         while j < len(joint_stamps) and joint_stamps[j] <= stamp:
@@ -215,9 +222,11 @@ def _ramp_run(noise, seed=4):
             assert buffer.add(joint_stamps[j], ['j'], [q],
                               [dq + noise * rng.standard_normal()]) is None
             j += 1
-        state, _ = buffer.state_at(stamp)
+        state, reason = buffer.state_at(stamp)
+        assert reason is None
         causal.append(state.ddq[0])
         causal_bound.append(state.ddq_uncertainty[0])
+        ages.append(state.age)
     # Centred estimates once every joint state is in.
     while j < len(joint_stamps):
         q, dq, _ = motion(joint_stamps[j])
@@ -228,19 +237,64 @@ def _ramp_run(noise, seed=4):
         assert buffer.covers(stamp)
         state, _ = buffer.state_at(stamp, centred=True)
         centred.append(state.ddq[0])
-    truth = np.array([motion(t)[2] for t in wrench_stamps])
-    in_ramp = (wrench_stamps > start) & (wrench_stamps < start + duration + 0.04)
-    window = JointStateConfig().accel_window
-    steady = ((wrench_stamps < start - 0.001)
-              | (wrench_stamps > start + duration + 2.0 * window + 0.001))
-    return (truth, np.array(causal), np.array(causal_bound), np.array(centred), in_ramp,
-            steady)
+    ages = np.array(ages)
+    assert np.all((ages > 0.0) & (ages < H + 0.001))
+    window = config.accel_window
+    return SimpleNamespace(
+        truth=np.array([motion(t)[2] for t in wrench_stamps]),
+        causal=np.array(causal), bound=np.array(causal_bound), centred=np.array(centred),
+        # What a jerk within max_jerk can make the causal slope err by (window lag + age).
+        jerk_floor=config.max_jerk * (0.5 * window + ages),
+        peak_jerk=0.5 * math.pi * amplitude / duration,
+        in_ramp=(wrench_stamps > start) & (wrench_stamps < start + duration + 0.04),
+        steady=((wrench_stamps < start - 0.001)
+                | (wrench_stamps > start + duration + 2.0 * window + 0.001)))
+
+
+def test_causal_estimate_waits_for_enough_history():
+    # Dyadic times and window: the 1.5-window boundary is met exactly, without rounding.
+    period = 2.0 ** -9
+    config = JointStateConfig(accel_window=2.0 ** -6, lookahead=2.0 ** -7, timeout=1.0)
+    first_ready = []
+    for velocities in (True, False):
+        buffer = JointStateBuffer(NAMES, config)
+        ready = None
+        # Velocities from positions are stamped between samples: one sample more needed.
+        shift = 0.0 if velocities else 0.5 * period
+        for k in range(40):
+            t = 64.0 + period * k
+            q, dq = _quadratic(t)
+            assert buffer.add(t, NAMES, q, dq if velocities else ()) is None
+            velocity_count = k + 1 if velocities else k
+            # From the oldest velocity sample to the newest.
+            history = (t - shift) - (64.0 + shift)
+            causal, causal_reason = buffer.state_at(t)
+            centred, centred_reason = buffer.state_at(t - config.lookahead, centred=True)
+            if velocity_count < 3:
+                assert causal is None and causal_reason == 'no joint states yet'
+                assert centred is None and centred_reason == 'no joint states yet'
+                continue
+            if t - config.lookahead >= 64.0:
+                # The centred estimate needs only three samples in its window.
+                assert centred_reason is None
+                np.testing.assert_allclose(centred.ddq, A, atol=1e-6)
+            if history < 1.5 * config.accel_window:
+                assert causal is None and causal_reason == WARM_UP_REASON, (velocities, k)
+            else:
+                assert causal_reason is None, (velocities, k)
+                np.testing.assert_allclose(causal.ddq, A, atol=1e-6)
+                ready = k if ready is None else ready
+        first_ready.append(ready)
+    # Ready exactly when the velocities reach 1.5 windows (12 periods) back: at the 13th
+    # sample with velocities, at the 14th without.
+    assert first_ready == [12, 13]
 
 
 def test_centred_ddq_is_far_more_accurate_than_causal_during_a_jerk():
-    truth, causal, _, centred, in_ramp, steady = _ramp_run(noise=0.0)
-    causal_error = np.abs(causal - truth)
-    centred_error = np.abs(centred - truth)
+    run = _ramp_run(noise=0.0)
+    causal_error = np.abs(run.causal - run.truth)
+    centred_error = np.abs(run.centred - run.truth)
+    in_ramp, steady = run.in_ramp, run.steady
     # Sanity of the scenario: the causal fit lags by half its window, ~ jerk * 10 ms.
     assert causal_error[in_ramp].max() > 0.03
     assert centred_error[in_ramp].max() < 0.2 * causal_error[in_ramp].max()
@@ -249,33 +303,75 @@ def test_centred_ddq_is_far_more_accurate_than_causal_during_a_jerk():
     # Constant-acceleration phases: both exact (the centred window then lies in one phase).
     assert np.all(causal_error[steady] < 1e-6)
     # (before the ramp, leave out the last 12 ms: the look-ahead reaches into it)
-    assert np.all(centred_error[steady & (truth == 0.0)][:-12] < 1e-6)
-    assert np.all(centred_error[steady & (truth != 0.0)] < 1e-6)
+    assert np.all(centred_error[steady & (run.truth == 0.0)][:-12] < 1e-6)
+    assert np.all(centred_error[steady & (run.truth != 0.0)] < 1e-6)
 
 
-def test_causal_bound_covers_the_causal_error_during_a_jerk():
-    truth, causal, bound, _, in_ramp, steady = _ramp_run(noise=0.0)
-    error = np.abs(causal - truth)
-    uncovered = in_ramp & (error > bound + 1e-9)
-    assert not np.any(uncovered), (
-        f'{np.count_nonzero(uncovered)} of {np.count_nonzero(in_ramp)} ramp samples '
-        f'uncovered; worst error {error[uncovered].max():.4f} rad/s^2 against a bound of '
-        f'{bound[uncovered][np.argmax(error[uncovered])]:.4f}')
-    # Once both windows of the causal fit lie in the constant phase the bound collapses.
-    assert np.all(bound[steady] < 1e-6)
+def _uncovered_message(error, bound, where):
+    uncovered = where & (error > bound + 1e-9)
+    if not np.any(uncovered):
+        return ''
+    worst = np.argmax(np.where(uncovered, error - bound, -np.inf))
+    return (f'{np.count_nonzero(uncovered)} of {np.count_nonzero(where)} ramp samples '
+            f'uncovered; worst error {error[worst]:.4f} rad/s^2 against a bound of '
+            f'{bound[worst]:.4f}')
+
+
+@pytest.mark.parametrize('duration, max_jerk', [(0.05, None), (0.01, 70.0)])
+def test_causal_bound_covers_the_causal_error_during_a_jerk(duration, max_jerk):
+    # The default 50 ms ramp peaks at 13.7 rad/s^3, within the default max_jerk (20); the
+    # 10 ms ramp peaks at 68.5 rad/s^3, so the config declares a max_jerk above it.
+    config = JointStateConfig() if max_jerk is None else JointStateConfig(max_jerk=max_jerk)
+    run = _ramp_run(noise=0.0, duration=duration, config=config)
+    assert run.peak_jerk <= config.max_jerk
+    error = np.abs(run.causal - run.truth)
+    # Within max_jerk the slope's lag alone is bounded: a guarantee, at every ramp sample.
+    assert not _uncovered_message(error, run.jerk_floor, run.in_ramp), \
+        _uncovered_message(error, run.jerk_floor, run.in_ramp)
+    assert not _uncovered_message(error, run.bound, run.in_ramp), \
+        _uncovered_message(error, run.bound, run.in_ramp)
+    # Sanity: the ramp does make the causal estimate err, by a fair part of the floor.
+    assert np.max(error[run.in_ramp] / run.jerk_floor[run.in_ramp]) > 0.5
+    # Once both windows of the causal fit lie in the constant phase the change term and the
+    # fit's 3 sigma vanish: the bound is the jerk floor.
+    np.testing.assert_allclose(run.bound[run.steady], run.jerk_floor[run.steady], atol=1e-6)
+    assert np.all(run.bound >= run.jerk_floor - 1e-12)
+
+
+def test_causal_bound_beyond_max_jerk_relies_on_the_change_term():
+    # A 20 ms ramp peaks at 34.3 rad/s^3, above the default max_jerk (20): the floor alone
+    # no longer covers the lag, no guarantee is left, but the change term still catches it.
+    config = JointStateConfig()
+    run = _ramp_run(noise=0.0, duration=0.02, config=config)
+    assert run.peak_jerk > config.max_jerk
+    error = np.abs(run.causal - run.truth)
+    assert np.any(run.in_ramp & (error > run.jerk_floor + 0.02))
+    assert not _uncovered_message(error, run.bound, run.in_ramp), \
+        _uncovered_message(error, run.bound, run.in_ramp)
+    # Without the change term the same motion is not covered.
+    blind = _ramp_run(noise=0.0, duration=0.02,
+                      config=JointStateConfig(uncertainty_gain=0.0))
+    np.testing.assert_allclose(blind.causal, run.causal, atol=1e-12)
+    assert np.any(blind.in_ramp & (error > blind.bound + 0.01))
 
 
 def test_causal_bound_with_encoder_noise_is_small_in_steady_phases():
     sigma = 2e-4
-    truth, causal, bound, _, _, steady = _ramp_run(noise=sigma)
+    run = _ramp_run(noise=sigma)
     config = JointStateConfig()
+    steady = run.steady
     # Standard error of a least-squares slope over the causal window's samples.
     offsets = H * np.arange(round(config.accel_window / H) + 1)
     slope_sigma = sigma / math.sqrt(np.sum((offsets - offsets.mean()) ** 2))
-    # Bound = gain * |change of two independent slopes| + 3 sigma: mean about 5.3 sigma.
-    assert np.mean(bound[steady]) < 7.0 * slope_sigma
-    error = np.abs(causal - truth)
-    assert np.mean(error[steady] <= bound[steady]) > 0.97
+    # Bound = jerk floor + gain * |change of two independent slopes| + 3 sigma: in the
+    # constant phases the part above the floor is noise only, mean about 5.2 sigma.
+    excess = run.bound[steady] - run.jerk_floor[steady]
+    assert np.all(excess >= 0.0)
+    assert 4.0 * slope_sigma < np.mean(excess) < 7.0 * slope_sigma
+    # The noise itself is covered everywhere: the floor alone is ~20 slope sigmas.
+    error = np.abs(run.causal - run.truth)
+    assert np.all(error[steady] <= run.bound[steady])
+    assert np.mean(error[steady] <= run.bound[steady] - run.jerk_floor[steady]) > 0.97
 
 
 def test_centred_ddq_noise_matches_least_squares_theory():
@@ -322,9 +418,12 @@ def test_memory_is_bounded_and_answers_stay_right():
         assert buffer.add(t, NAMES, *_quadratic(t)) is None
         lengths.append((len(buffer._positions.stamps), len(buffer._velocities.stamps),
                         buffer._positions._stamps.size))
-        if k > 10:
+        # From 17 samples on (also just after the buffer drops its older half) the
+        # velocities reach 32 ms back, past the causal warm-up.
+        if k >= 16:
             stamp = t - 0.0013
-            state, _ = buffer.state_at(stamp)
+            state, reason = buffer.state_at(stamp)
+            assert reason is None
             np.testing.assert_allclose(state.dq, _quadratic(stamp)[1], atol=1e-9)
             np.testing.assert_allclose(state.ddq, A, atol=1e-6)
             state, _ = buffer.state_at(t - 0.005, centred=True)
@@ -337,25 +436,30 @@ def test_memory_is_bounded_and_answers_stay_right():
 
 def test_stamps_that_do_not_increase_are_rejected():
     buffer = JointStateBuffer(NAMES)
-    stamps = _feed(buffer, _quadratic, 6)
+    stamps = _feed(buffer, _quadratic, HISTORY)
     for stamp in (stamps[-1], stamps[-1] - 0.0005, stamps[0] - 1.0):
         problem = buffer.add(stamp, NAMES, Q0 + 10.0, V0 + 10.0)
         assert isinstance(problem, str) and problem
         assert buffer.latest_stamp == stamps[-1]
-    state, _ = buffer.state_at(stamps[-1])
+    state, reason = buffer.state_at(stamps[-1])
+    assert reason is None
     np.testing.assert_allclose(state.q, _quadratic(stamps[-1])[0], atol=1e-12)
     assert isinstance(buffer.add(math.nan, NAMES, Q0, V0), str)
 
 
 def test_reset_forgets_everything():
     buffer = JointStateBuffer(NAMES)
-    stamps = _feed(buffer, _quadratic, 10)
+    stamps = _feed(buffer, _quadratic, HISTORY)
+    assert buffer.state_at(stamps[-1])[1] is None
     buffer.reset()
     assert buffer.latest_stamp == -math.inf
     state, reason = buffer.state_at(stamps[-1])
     assert state is None and reason
-    # Time may start over after a reset: earlier stamps are accepted again.
+    # Time may start over after a reset: earlier stamps are accepted again, and the history
+    # before the reset does not count towards the causal warm-up.
     earlier = _feed(buffer, _quadratic, 10, start=T0 - 1.0)
+    assert buffer.state_at(earlier[-1]) == (None, WARM_UP_REASON)
+    earlier = _feed(buffer, _quadratic, HISTORY - 10, start=earlier[-1] + H)
     state, reason = buffer.state_at(earlier[-1])
     assert reason is None
     np.testing.assert_allclose(state.q, _quadratic(earlier[-1])[0], atol=1e-12)
