@@ -68,7 +68,10 @@ class ContactEstimate:
     Attributes
     ----------
     point : numpy.ndarray
-        (3,) contact point in the sensor frame, m.
+        (3,) contact point in the sensor frame, m, at the pose of the latest frame used.
+    link_point : numpy.ndarray
+        (3,) the same point in its link's frame, m: fixed to the link, so it can be placed
+        at any later pose.
     force : numpy.ndarray
         (3,) latest external force in the sensor frame, N.
     link : int
@@ -88,6 +91,7 @@ class ContactEstimate:
     """
 
     point: np.ndarray
+    link_point: np.ndarray
     force: np.ndarray
     link: int
     residual: float
@@ -246,7 +250,8 @@ class LeastSquaresLocalizer:
         near = [c for c in tied if c[1] <= config.link_margin]
         rms, distance, determined, conditioning, point, link = min(near or tied,
                                                                    key=lambda c: c[1])
-        return ContactEstimate(point=_to_sensor(poses[link], point), force=force.copy(),
+        return ContactEstimate(point=_to_sensor(poses[link], point), link_point=point,
+                               force=force.copy(),
                                link=link, residual=rms, conditioning=conditioning,
                                well_conditioned=determined, distance_to_link=distance,
                                frames=frames)
@@ -301,7 +306,9 @@ class ProjectionLocalizer:
             return None
         point, zeta = seed_projection(wrenches[first], latest)
         link, distance = nearest_link(self.skeletons, self._poses, point)
-        return ContactEstimate(point=point, force=latest[:3].copy(), link=link,
+        pose = self._poses[link]
+        return ContactEstimate(point=point, link_point=pose[:3, :3].T @ (point - pose[:3, 3]),
+                               force=latest[:3].copy(), link=link,
                                residual=zeta, conditioning=float(sines[first]),
                                well_conditioned=True, distance_to_link=distance, frames=2)
 

@@ -137,6 +137,11 @@ SPECS: Tuple[Spec, ...] = (
     Spec('sensor.frame_id', '',
          "the sensor frame's name; empty: take the input's header.frame_id; when set, a "
          'wrench in another frame is refused (a fault)'),
+    Spec('sensor.bias', _T.DOUBLE_ARRAY,
+         'sensor bias subtracted from every reading, N and N m (6 values); not given: '
+         'zeros. ~/tare replaces it; setting it replaces a tare. For a sensor whose '
+         'unloaded offset exceeds the thresholds (a tare is refused during a collision), '
+         'read ~/compensated_wrench with nothing touching the robot and set it here'),
     Spec('sensor.saturation', _T.DOUBLE_ARRAY,
          'sensor range per axis, N and N m (6 values: fx, fy, fz, mx, my, mz); a reading at '
          'or beyond it is a collision; not given: no saturation check'),
@@ -231,6 +236,10 @@ def declare(node: Node) -> None:
 
     """
     overrides = getattr(node, '_parameter_overrides', {})
+    for name in sorted(set(overrides) - set(SPEC_BY_NAME)):
+        # rclpy's own parameters (use_sim_time, qos_overrides...) are not ours to judge.
+        if name != 'use_sim_time' and not name.startswith(('qos_overrides.', 'start_type')):
+            node.get_logger().warning(f'unknown parameter {name!r} ignored (a typo?)')
     for spec in SPECS:
         try:
             node.declare_parameter(spec.name, spec.default, spec.descriptor())
@@ -292,8 +301,8 @@ def _number(current: Mapping[str, Any], name: str, positive: bool = False) -> fl
     return float(value)
 
 
-def _positive_vector(current: Mapping[str, Any], name: str, length: int) -> np.ndarray:
-    """Read a list of ``length`` finite numbers, each > 0."""
+def _vector(current: Mapping[str, Any], name: str, length: int) -> np.ndarray:
+    """Read a list of ``length`` finite numbers."""
     value = _get(current, name)
     if (value is None or isinstance(value, (str, bytes)) or not hasattr(value, '__len__')
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
@@ -301,7 +310,15 @@ def _positive_vector(current: Mapping[str, Any], name: str, length: int) -> np.n
     array = np.array([float(v) for v in value])
     if array.shape != (length,):
         raise ParameterError(name, f'must have {length} values, got {array.size}')
-    if not np.all(np.isfinite(array) & (array > 0.0)):
+    if not np.all(np.isfinite(array)):
+        raise ParameterError(name, f'must be finite, got {array.tolist()}')
+    return array
+
+
+def _positive_vector(current: Mapping[str, Any], name: str, length: int) -> np.ndarray:
+    """Read a list of ``length`` finite numbers, each > 0."""
+    array = _vector(current, name, length)
+    if not np.all(array > 0.0):
         raise ParameterError(name, f'must be finite and > 0 on every axis, got {array.tolist()}')
     return array
 
@@ -361,13 +378,18 @@ def read_pipeline_config(source: Union[Node, Mapping[str, Any]]) -> PipelineConf
         saturation = None
     if saturation is not None:
         saturation = _positive_vector(current, 'sensor.saturation', 6)
+    bias = current.get('sensor.bias')
+    if bias is None or len(bias) == 0:
+        bias = np.zeros(6)
+    else:
+        bias = _vector(current, 'sensor.bias', 6)
     samples = _get(current, 'tare.samples')
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         raise ParameterError('tare.samples', f'must be an integer >= 1, got {samples!r}')
     return PipelineConfig(detection=detection, joint_state=joint_state,
                           localization=localization, fail_safe=fail_safe,
                           sensor_frame_id=_string(current, 'sensor.frame_id'),
-                          saturation=saturation, tare_samples=samples)
+                          saturation=saturation, bias=bias, tare_samples=samples)
 
 
 def read_node_settings(source: Union[Node, Mapping[str, Any]]) -> NodeSettings:

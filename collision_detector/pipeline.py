@@ -51,6 +51,10 @@ class PipelineConfig:
         When not empty, wrenches in another frame are refused.
     saturation : numpy.ndarray or None
         (6,) sensor range per axis, N and N m; a reading at or beyond it is a collision.
+    bias : numpy.ndarray
+        (6,) configured sensor bias [N, N m], subtracted until a tare replaces it (e.g.
+        the offset of a sensor that reads more than the thresholds when unloaded, which
+        a tare, refused during a collision, could not remove).
     tare_samples : int
         Samples averaged by a tare.
     max_pending : int
@@ -64,6 +68,7 @@ class PipelineConfig:
     fail_safe: bool = True
     sensor_frame_id: str = ''
     saturation: Optional[np.ndarray] = None
+    bias: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tare_samples: int = 100
     max_pending: int = 200
 
@@ -125,7 +130,7 @@ class Pipeline:
         self.detector = CollisionDetector(config.detection)
         localizer = LOCALIZERS[config.localization.method]
         self.localizer = localizer(dynamics.skeletons, config.localization)
-        self.bias = np.zeros(6)
+        self.bias = np.array(config.bias, dtype=float)
         self.contact: Optional[ContactEstimate] = None
         self._pending: deque = deque()
         self._settled_calm = True
@@ -139,12 +144,15 @@ class Pipeline:
         """
         Take new settings at run time; the model, buffers and collision state are kept.
 
-        The localization method and the buffer capacity cannot change this way (they
-        shape the state): build a new pipeline for that.
+        A changed configured ``bias`` replaces the current one (a tare's included). The
+        localization method and the buffer capacity cannot change this way (they shape
+        the state): build a new pipeline for that.
         """
         if config.localization.method != self.config.localization.method:
             raise ValueError('the localization method cannot change at run time')
         capacity = self.config.joint_state.capacity
+        if not np.array_equal(config.bias, self.config.bias):
+            self.bias = np.array(config.bias, dtype=float)
         self.config = config
         self._thresholds = config.detection.thresholds
         self.detector.config = config.detection
@@ -250,8 +258,8 @@ class Pipeline:
             self.contact = None
         tare = self._tare_step(wrench - predicted, active)
         return SampleResult(stamp=stamp, collision=active, compensated=compensated,
-                            thresholds=thresholds, contact=self.contact if active else None,
-                            onset=onset, tare=tare)
+                            thresholds=thresholds, contact=self._current_contact() if active
+                            else None, onset=onset, tare=tare)
 
     def _input_fault(self, stamp: float, wrench: np.ndarray, frame_id: str) -> Optional[str]:
         expected = self.config.sensor_frame_id
@@ -299,6 +307,20 @@ class Pipeline:
             # Once per joint state is often enough: the point moves with the joints.
             self.contact = self.localizer.estimate()
             self._estimated_version = version
+
+    def _current_contact(self) -> Optional[ContactEstimate]:
+        """
+        Return the estimate with its point placed at the newest joint state's pose.
+
+        The localizer's latest frame is ``lookahead`` old; the point is fixed to its link,
+        so on a moving link it is moved to where the link is now.
+        """
+        contact = self.contact
+        poses = self.predictor.current_poses()
+        if contact is None or poses is None:
+            return contact
+        pose = poses[contact.link]
+        return replace(contact, point=pose[:3, :3] @ contact.link_point + pose[:3, 3])
 
     def _judge(self, compensated: np.ndarray, thresholds: np.ndarray) -> Tuple[bool, bool]:
         """Return (some axis exceeds its threshold, every axis is inside the release band)."""

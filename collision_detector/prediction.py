@@ -140,6 +140,8 @@ class LoadPredictor:
 
         """
         if len(self._immediate) < 2:
+            if len(self.joints.stamps):
+                return None, 'joint-state history warming up (q̈ not yet bounded)'
             return None, 'no joint states yet'
         age = stamp - self.joints.latest_stamp
         if age > self.config.timeout:
@@ -174,6 +176,10 @@ class LoadPredictor:
         load, widening = _between(before, after, stamp)
         nearest = before if stamp - before.stamp <= after.stamp - stamp else after
         return load, widening, nearest
+
+    def current_poses(self) -> Optional[np.ndarray]:
+        """Link placements (n + 1, 4, 4) at the newest joint state, None before one."""
+        return self.poses(self._immediate[-1]) if self._immediate else None
 
     def poses(self, prediction: Prediction) -> np.ndarray:
         """Link placements (n + 1, 4, 4) in the sensor frame at a prediction's stamp."""

@@ -1,0 +1,127 @@
+"""
+Shared utilities of the DDS tests: isolation, a spinning harness, message builders.
+
+Every process touching DDS must stay on this host and on a domain of its own:
+:func:`isolate` sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID`` in
+``os.environ`` (for this process and its subprocesses) before any ``rclpy.init``.
+"""
+
+from contextlib import contextmanager
+import os
+import threading
+import time
+
+from geometry_msgs.msg import WrenchStamped
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+
+
+def domain_id(offset: int) -> int:
+    """Return a domain id for one test module: ``offset`` (0-19) plus a per-run base."""
+    return 120 + (os.getpid() % 5) * 20 + offset
+
+
+def isolate(domain: int) -> dict:
+    """Confine DDS to localhost and ``domain`` in ``os.environ``; return a copy of it."""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    return dict(os.environ)
+
+
+@contextmanager
+def ros_context(domain: int, args=None):
+    """Initialize rclpy (with ``args``) in a context of its own on an isolated domain."""
+    isolate(domain)
+    context = rclpy.Context()
+    rclpy.init(args=args, context=context, domain_id=domain)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+class Spinner:
+    """
+    Spin nodes in background threads, one SingleThreadedExecutor per node.
+
+    A node under test then serves its callbacks as it does in production (one thread),
+    whatever the test's own node is doing.
+    """
+
+    def __init__(self, context, nodes):
+        self.nodes = list(nodes)
+        self.errors = []
+        self._executors = []
+        self._threads = []
+        for node in self.nodes:
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            thread = threading.Thread(target=self._spin, args=(executor,), daemon=True)
+            self._executors.append(executor)
+            self._threads.append(thread)
+            thread.start()
+
+    def _spin(self, executor):
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+        except Exception as error:  # a callback raised: the test must fail
+            self.errors.append(error)
+
+    def shutdown(self):
+        """Stop the executors, join their threads, destroy the nodes; re-raise any error."""
+        for executor in self._executors:
+            executor.shutdown(timeout_sec=2.0)
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        for node in self.nodes:
+            node.destroy_node()
+        if self.errors:
+            raise self.errors[0]
+
+
+def wait_for(predicate, timeout: float, period: float = 0.01) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout`` (s) passes; return its last value."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return bool(predicate())
+        time.sleep(period)
+    return True
+
+
+def stamp_msg(msg, stamp: float, frame_id: str = ''):
+    """Set ``msg.header`` to a stamp in seconds and a frame; return ``msg``."""
+    sec = int(stamp // 1)
+    msg.header.stamp.sec = sec
+    msg.header.stamp.nanosec = int(round((stamp - sec) * 1e9))
+    if msg.header.stamp.nanosec >= 1_000_000_000:
+        msg.header.stamp.sec += 1
+        msg.header.stamp.nanosec -= 1_000_000_000
+    msg.header.frame_id = frame_id
+    return msg
+
+
+def stamp_of(msg) -> float:
+    """Return a message's header stamp in seconds."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def wrench_msg(stamp: float, wrench, frame_id: str = 'ft_sensor') -> WrenchStamped:
+    """Build a WrenchStamped from a (6,) [force (N), moment (N m)] sequence."""
+    msg = stamp_msg(WrenchStamped(), stamp, frame_id)
+    (msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z, msg.wrench.torque.x,
+     msg.wrench.torque.y, msg.wrench.torque.z) = [float(v) for v in wrench]
+    return msg
+
+
+def joint_state_msg(stamp: float, names, positions, velocities=()) -> JointState:
+    """Build a JointState: names, positions (rad) and, optionally, velocities (rad/s)."""
+    msg = stamp_msg(JointState(), stamp)
+    msg.name = list(names)
+    msg.position = [float(v) for v in positions]
+    msg.velocity = [float(v) for v in velocities]
+    return msg
