@@ -25,6 +25,7 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -100,8 +101,10 @@ class CollisionDetectorNode(Node):
         self._point_pub = self.create_publisher(PointStamped, '~/contact_point', EVENT_QOS)
         self._marker_pub = self.create_publisher(Marker, '~/contact_marker', EVENT_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(WrenchStamped, 'wrench', self._on_wrench, SENSOR_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, SENSOR_QOS)
+        self._wrench_sub = self.create_subscription(WrenchStamped, 'wrench', self._on_wrench,
+                                                    SENSOR_QOS)
+        self._joint_sub = self.create_subscription(JointState, 'joint_states',
+                                                   self._on_joint_state, SENSOR_QOS)
         # A group of its own: the awaiting tare holds it, the inputs and timers stay served.
         self.create_service(Trigger, '~/tare', self._on_tare,
                             callback_group=MutuallyExclusiveCallbackGroup())
@@ -156,6 +159,36 @@ class CollisionDetectorNode(Node):
     # -- inputs -------------------------------------------------------------------------
 
     def _on_joint_state(self, msg: JointState):
+        self._handle_joint_state(msg)
+        self._drain()
+
+    def _on_wrench(self, msg: WrenchStamped):
+        # Joint states that arrived meanwhile come first: the wrench is judged with them.
+        self._drain_joint_states()
+        self._handle_wrench(msg)
+        self._drain()
+
+    def _drain(self):
+        """
+        Handle every message already queued, joint states first.
+
+        rclpy's executor costs more per wake-up than the core costs per sample; taking a
+        burst of queued samples in one wake-up is what lets the node keep up at kHz rates.
+        """
+        while True:
+            self._drain_joint_states()
+            msg = _take(self._wrench_sub)
+            if msg is None:
+                return
+            self._handle_wrench(msg)
+
+    def _drain_joint_states(self):
+        msg = _take(self._joint_sub)
+        while msg is not None:
+            self._handle_joint_state(msg)
+            msg = _take(self._joint_sub)
+
+    def _handle_joint_state(self, msg: JointState):
         stamp = msg.header.stamp
         problem = self.pipeline.add_joint_state(stamp.sec + stamp.nanosec * 1e-9, msg.name,
                                                 msg.position, msg.velocity)
@@ -166,7 +199,7 @@ class CollisionDetectorNode(Node):
             self._period_joint_problems += 1
             self.get_logger().warning(problem, throttle_duration_sec=LOG_THROTTLE)
 
-    def _on_wrench(self, msg: WrenchStamped):
+    def _handle_wrench(self, msg: WrenchStamped):
         header = msg.header
         stamp = header.stamp.sec + header.stamp.nanosec * 1e-9
         force, torque = msg.wrench.force, msg.wrench.torque
@@ -350,6 +383,16 @@ class CollisionDetectorNode(Node):
         future = self._tare_future
         if outcome is not None and future is not None and not future.done():
             future.set_result(outcome)
+
+
+def _take(subscription):
+    """Take one queued message of a subscription, None when its queue is empty."""
+    try:
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+    except InvalidHandle:  # destroyed while shutting down
+        return None
+    return None if taken is None else taken[0]
 
 
 def _mixed_list(argv) -> Optional[ParameterError]:
