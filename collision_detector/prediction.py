@@ -78,7 +78,8 @@ class LoadPredictor:
     def __init__(self, dynamics: RobotDynamics, config: JointStateConfig):
         self.dynamics = dynamics
         self.joints = JointStateBuffer(dynamics.description.joint_names, config)
-        self._immediate: deque = deque(maxlen=2)
+        # Enough to judge wrenches that lag the joint states by up to the timeout.
+        self._immediate: deque = deque(maxlen=max(8, config.capacity // 2))
         self._settled: deque = deque(maxlen=max(8, config.capacity // 4))
         self._sensitivity = np.zeros((6, dynamics.n))
         self._jerk_widening = np.zeros(6)
@@ -146,10 +147,15 @@ class LoadPredictor:
         age = stamp - self.joints.latest_stamp
         if age > self.config.timeout:
             return None, f'joint states are {age * 1e3:.1f} ms older than the wrench'
-        before, after = self._immediate
-        if stamp < before.stamp - self.config.timeout:
+        immediate = self._immediate
+        if stamp < immediate[0].stamp:
             return None, 'wrench is older than the buffered joint states'
-        load, widening = _between(before, after, stamp)
+        # Usually past the newest joint state (extrapolate from the last two); a wrench that
+        # lags (a slow driver, a backlog) is interpolated between the two around it.
+        k = len(immediate) - 1
+        while k > 1 and immediate[k - 1].stamp > stamp:
+            k -= 1
+        load, widening = _between(immediate[k - 1], immediate[k], stamp)
         if age > 0.0:
             # Past the newest joint state the causal q̈ lags by ``age`` more.
             widening = widening + self._jerk_widening * age

@@ -11,8 +11,8 @@ Publications (reliable, depth 100, as a sensor driver's):
   positions (rad) and, unless ``velocities`` is false, velocities (rad/s).
 - ``wrench`` (geometry_msgs/WrenchStamped, ``wrench_rate`` Hz, frame ``frame_id``): the
   sensor reading, N and N m about the sensor origin; stamps unrelated to the joint states'.
-- ``~/ground_truth`` (geometry_msgs/WrenchStamped): at every wrench stamp, the true external
-  wrench [F, P x F] (zero without contact), same frame.
+- ``~/ground_truth`` (geometry_msgs/WrenchStamped): the true external wrench [F, P x F] at
+  every wrench stamp of a push, and a zero one at the first stamp after it; same frame.
 - ``~/true_contact_point`` (geometry_msgs/PointStamped): the true contact point (m, sensor
   frame) at every wrench stamp while a push is on.
 
@@ -100,6 +100,7 @@ class SimulatedCellNode(Node):
         self.get_logger().info(
             f'robot {robot_file}: {len(pushes)} pushes, cycle {cycle.period:.3f} s, '
             f'{cycles or "endless"} cycles')
+        self._was_in_contact = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._play, daemon=True)
         self._thread.start()
@@ -136,7 +137,11 @@ class SimulatedCellNode(Node):
 
     def _publish_wrench(self, stamp, wrench, truth):
         self.wrench_pub.publish(self._wrench_msg(stamp, wrench))
-        self.truth_pub.publish(self._wrench_msg(stamp, truth.wrench))
+        # Truth while in contact and at the first sample after (half the cell's traffic
+        # otherwise, on a machine that also runs the detector).
+        if truth.in_contact or self._was_in_contact:
+            self.truth_pub.publish(self._wrench_msg(stamp, truth.wrench))
+        self._was_in_contact = truth.in_contact
         if truth.in_contact:
             msg = PointStamped()
             msg.header.stamp = stamp
