@@ -1,0 +1,373 @@
+"""
+Speed of the core alone: time per wrench sample and per joint state, and where it goes.
+
+The cell's events are generated first (not timed), then fed to a fresh :class:`Pipeline`
+one call at a time, each call timed with ``time.perf_counter_ns``. A second pass wraps the
+Pinocchio-backed methods of the pipeline's :class:`RobotDynamics` (``sensor_wrench``,
+``acceleration_map``, ``sensor_M_links``) in timers to split the time between them and the
+Python around them; a third runs under cProfile for the top functions. Beside it, one
+predicted wrench by ``RobotDynamics.sensor_wrench`` against the plain numpy transcription of
+the seed's Newton-Euler recursion (``test/seed_oracle.py``).
+"""
+
+import cProfile
+import functools
+import importlib.util
+import io
+import pstats
+import time
+
+from collision_detector.pipeline import Pipeline
+from collision_detector.sim.cell import CellConfig, SimulatedCell, surface_push, TABLE2_FORCES
+import numpy as np
+import pinocchio as pin
+
+from . import common
+
+PINOCCHIO_METHODS = ('sensor_wrench', 'acceleration_map', 'sensor_M_links')
+# Where the timing push goes: (link, skeleton segment, direction); onset and duration below.
+PUSHES = {'paper': (2, 1, TABLE2_FORCES[4]), 'six_dof': (2, 1, TABLE2_FORCES[1])}
+FULL = {'free': 1.0, 'push': 1.2, 'repeats': 3, 'micro': 5000}
+QUICK = {'free': 0.15, 'push': 0.1, 'repeats': 1, 'micro': 50}
+
+
+def _events(robot: str, plan: dict):
+    """Return the cell's events over free motion then one push (all while moving)."""
+    dynamics = common.dynamics(robot)
+    motion = common.cycle(robot)
+    link, segment, direction = PUSHES[robot]
+    onset = plan['free']
+    push = surface_push(dynamics, motion, link, segment, 0.5, direction, onset,
+                        duration=plan['push'], wander_deg=5.0)
+    cell = SimulatedCell(dynamics, motion, (push,), CellConfig())
+    return list(common.window_events(cell, 0.0, push.release)), push
+
+
+def _timed_pass(robot: str, events, wrap: bool):
+    """Feed the events one by one; return per-call times (ns) by phase, and method times."""
+    dynamics = common.dynamics(robot)
+    pipeline = Pipeline(dynamics, common.pipeline_config(robot))
+    method_ns = {'free': dict.fromkeys(PINOCCHIO_METHODS, 0),
+                 'collision': dict.fromkeys(PINOCCHIO_METHODS, 0)}
+    phase = ['free']
+    if wrap:
+        for name in PINOCCHIO_METHODS:
+            setattr(dynamics, name, _wrapped(getattr(dynamics, name), name, method_ns, phase))
+    times = {('free', 'wrench'): [], ('free', 'joint_state'): [],
+             ('collision', 'wrench'): [], ('collision', 'joint_state'): []}
+    clock = time.perf_counter_ns
+    for event in events:
+        phase[0] = 'collision' if pipeline.collision else 'free'
+        if event[0] == 'joint_state':
+            _, stamp, names, q, dq = event
+            start = clock()
+            pipeline.add_joint_state(stamp, names, q, dq)
+            elapsed = clock() - start
+            times[(phase[0], 'joint_state')].append(elapsed)
+        else:
+            _, stamp, wrench, _ = event
+            start = clock()
+            result = pipeline.process(stamp, wrench)
+            elapsed = clock() - start
+            if result.fault is None:
+                times[(phase[0], 'wrench')].append(elapsed)
+    return times, method_ns
+
+
+def _wrapped(method, name, totals, phase):
+    clock = time.perf_counter_ns
+
+    @functools.wraps(method)
+    def timed(*args):
+        start = clock()
+        try:
+            return method(*args)
+        finally:
+            totals[phase[0]][name] += clock() - start
+    return timed
+
+
+def _profile(robot: str, events, top: int = 10) -> str:
+    """Profile a pass (cProfile); return the top functions by own time, as markdown rows."""
+    pipeline = Pipeline(common.dynamics(robot), common.pipeline_config(robot))
+    profiler = cProfile.Profile()
+    profiler.enable()
+    for event in events:
+        if event[0] == 'joint_state':
+            pipeline.add_joint_state(*event[1:])
+        else:
+            pipeline.process(event[1], event[2])
+    profiler.disable()
+    stats = pstats.Stats(profiler, stream=io.StringIO())
+    total = sum(row[2] for row in stats.stats.values())
+    rows = []
+    for (path, line, function), (_, calls, own, cumulative, _) in sorted(
+            stats.stats.items(), key=lambda item: -item[1][2])[:top]:
+        where = path.split('collision_detector/')[-1] if 'collision_detector' in path else (
+            path.rsplit('/', 1)[-1])
+        rows.append([f'`{function}` ({where}:{line})', calls, f'{1e3 * own:.0f}',
+                     f'{100 * own / total:.1f} %', f'{1e3 * cumulative:.0f}'])
+    return common.md_table(['function', 'calls', 'own (ms)', 'own share', 'cumulative (ms)'],
+                           rows)
+
+
+def _seed_module(name: str):
+    path = common.REPO_ROOT / 'test' / 'seed_oracle.py'
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class _NumpyWithInlineCross:
+    """Numpy, but with a plain 3-vector cross product (numpy's is slow on tiny arrays)."""
+
+    def __getattr__(self, name):
+        return getattr(np, name)
+
+    @staticmethod
+    def cross(a, b):
+        return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                         a[0] * b[1] - a[1] * b[0]])
+
+
+def _micro(robot: str, count: int) -> dict:
+    """Time one predicted wrench: Pinocchio against the numpy seed transcription."""
+    dynamics = common.dynamics(robot)
+    flat = common.params(robot)
+    rng = np.random.default_rng(3)
+    n = dynamics.n
+    states = [(rng.uniform(-np.pi, np.pi, n), rng.uniform(-1, 1, n), rng.uniform(-3, 3, n))
+              for _ in range(count)]
+    seed = _seed_module('seed_oracle_as_is')
+    fast = _seed_module('seed_oracle_unpacked_once')
+    unpacked = fast._model(flat)
+    fast._model = lambda _params: unpacked
+    transform = fast.sensor_transform(flat)
+    inline = _seed_module('seed_oracle_inline_cross')
+    inline._model = lambda _params: unpacked
+    inline.np = _NumpyWithInlineCross()
+    model, data = dynamics.model, dynamics.data
+    candidates = {
+        'RobotDynamics.sensor_wrench (Pinocchio rnea + frame change)':
+            lambda s: dynamics.sensor_wrench(*s),
+        'pin.rnea alone (the floor)': lambda s: pin.rnea(model, data, *s),
+        'seed numpy, as transcribed (re-reads the params each call)':
+            lambda s: seed.seed_sensor_wrench(flat, *s),
+        'seed numpy, params unpacked once': lambda s: transform @ fast.base_wrench(flat, *s),
+        'seed numpy, unpacked once, np.cross inlined':
+            lambda s: transform @ inline.base_wrench(flat, *s),
+        'RobotDynamics.acceleration_map (per joint state)':
+            lambda s: dynamics.acceleration_map(s[0]),
+        'RobotDynamics.sensor_M_links (per localized joint state)':
+            lambda s: dynamics.sensor_M_links(s[0]),
+    }
+    clock = time.perf_counter_ns
+    result = {}
+    for label, function in candidates.items():
+        for state in states[:50]:
+            function(state)
+        samples = np.empty(count)
+        for k, state in enumerate(states):
+            start = clock()
+            function(state)
+            samples[k] = clock() - start
+        result[label] = {'median': float(np.median(samples)) / 1e3,
+                         'p99': float(np.percentile(samples, 99)) / 1e3}
+    difference = max(float(np.max(np.abs(dynamics.sensor_wrench(*s)
+                                         - seed.seed_sensor_wrench(flat, *s))))
+                     for s in states[:200])
+    return {'timings': result, 'max_difference': difference}
+
+
+def _stats(samples) -> dict:
+    samples = np.asarray(samples, dtype=float) / 1e3
+    if samples.size == 0:
+        return {'median': float('nan'), 'p99': float('nan'), 'mean': float('nan'), 'count': 0}
+    return {'median': float(np.median(samples)), 'p99': float(np.percentile(samples, 99)),
+            'mean': float(np.mean(samples)), 'count': int(samples.size)}
+
+
+def _fig(results, micro, facts, path, settings):
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 4.8),
+                                   gridspec_kw={'width_ratios': [1.1, 1]})
+    fig.subplots_adjust(bottom=0.2, wspace=0.3)
+    labels, pin_part, py_part, p99 = [], [], [], []
+    for robot in results:
+        for phase in ('free', 'collision'):
+            entry = results[robot][phase]
+            labels.append(f"{'3-DOF' if robot == 'paper' else '6-DOF'}\n{phase}")
+            total = entry['per_sample_median']
+            pin_part.append(total * entry['pinocchio_share'])
+            py_part.append(total * (1 - entry['pinocchio_share']))
+            p99.append(entry['per_sample_p99'])
+    x = np.arange(len(labels))
+    ax1.bar(x, pin_part, color='tab:purple', label='in Pinocchio-backed methods')
+    ax1.bar(x, py_part, bottom=pin_part, color='tab:gray', label='Python around them')
+    ax1.plot(x, p99, 'kv', label='p99 per sample')
+    ax1.set_xticks(x)
+    ax1.set_xticklabels(labels)
+    ax1.set_ylabel('µs per 1 kHz wrench sample (incl. ½ joint state)')
+    ax1.set_title('Core per wrench sample: median (bars, split by share) and p99', fontsize=9)
+    ax1.legend(fontsize=7)
+    ax1.grid(True, axis='y', alpha=0.3)
+    names = list(next(iter(micro.values()))['timings'])[:5]
+    width = 0.38
+    for k, robot in enumerate(micro):
+        values = [micro[robot]['timings'][name]['median'] for name in names]
+        errors = [micro[robot]['timings'][name]['p99'] - v for name, v in zip(names, values)]
+        ax2.bar(np.arange(len(names)) + (k - 0.5) * width, values, width, yerr=[
+            [0] * len(values), errors], capsize=2,
+            label=f"{'3-DOF' if robot == 'paper' else '6-DOF'} (median, bar to p99)")
+    ax2.set_xticks(np.arange(len(names)))
+    ax2.set_xticklabels(['Pinocchio\nsensor_wrench', 'pin.rnea\nalone', 'seed numpy\nas is',
+                         'seed numpy\nunpacked once', 'seed numpy\ninline cross'], fontsize=7)
+    ax2.set_yscale('log')
+    ax2.set_ylabel('µs per predicted wrench')
+    ax2.set_title('One compensation: Pinocchio against the numpy seed', fontsize=9)
+    ax2.legend(fontsize=7)
+    ax2.grid(True, axis='y', which='both', alpha=0.3)
+    fig.text(0.005, 0.005, f'{common.machine_line(facts)}\n{settings}', fontsize=6.5,
+             va='bottom', ha='left', color='0.3')
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1) -> dict:
+    """
+    Run the speed benchmarks (single process: timings must not share the cores).
+
+    Returns a dict with the ``markdown`` section and the ``headline`` figures.
+    """
+    plan = QUICK if quick else FULL
+    results, micro, profiles = {}, {}, {}
+    for robot in ('paper', 'six_dof'):
+        events, push = _events(robot, plan)
+        runs = [_timed_pass(robot, events, wrap=False) for _ in range(plan['repeats'])]
+        wrapped = [_timed_pass(robot, events, wrap=True) for _ in range(plan['repeats'])]
+        results[robot] = {}
+        for phase in ('free', 'collision'):
+            wrench = sum((times[(phase, 'wrench')] for times, _ in runs), [])
+            joint = sum((times[(phase, 'joint_state')] for times, _ in runs), [])
+            w, j = _stats(wrench), _stats(joint)
+            # Pinocchio share from the wrapped passes: its time over all calls' time.
+            total_wrapped = sum(sum(times[(phase, 'wrench')]) + sum(times[(phase,
+                                                                           'joint_state')])
+                                for times, _ in wrapped)
+            in_pin = {name: sum(ns[phase][name] for _, ns in wrapped)
+                      for name in PINOCCHIO_METHODS}
+            share = sum(in_pin.values()) / max(total_wrapped, 1)
+            ratio = 500.0 / 1000.0
+            per_sample = w['median'] + ratio * j['median']
+            per_sample_p99 = w['p99'] + ratio * j['p99']
+            mean_js = j['mean'] if j['count'] else 0.0
+            throughput = (1.0 - 500.0 * mean_js * 1e-6) / (w['mean'] * 1e-6)
+            results[robot][phase] = {
+                'wrench': w, 'joint_state': j, 'pinocchio_share': share,
+                'method_share': {k: v / max(total_wrapped, 1) for k, v in in_pin.items()},
+                'per_sample_median': per_sample, 'per_sample_p99': per_sample_p99,
+                'throughput': throughput}
+        micro[robot] = _micro(robot, plan['micro'])
+        profiles[robot] = _profile(robot, events)
+    settings = (f"events: {plan['free']} s free motion then a {plan['push']} s push while "
+                f"moving, 1 kHz wrench / 500 Hz joint states, x{plan['repeats']}; "
+                f"{plan['micro']} random states for the compensation")
+    _fig(results, micro, facts, figures / 'speed.png', settings)
+    return {'markdown': _markdown(results, micro, profiles, plan, settings),
+            'headline': _headline(results, micro)}
+
+
+def _headline(results, micro) -> dict:
+    headline = {}
+    for robot, phases in results.items():
+        timings = micro[robot]['timings']
+        pin_t = timings['RobotDynamics.sensor_wrench (Pinocchio rnea + frame change)']['median']
+        seed_t = timings['seed numpy, params unpacked once']['median']
+        seed_raw = timings['seed numpy, as transcribed (re-reads the params each call)'][
+            'median']
+        headline[robot] = {
+            'free': {k: phases['free'][k] for k in ('per_sample_median', 'per_sample_p99',
+                                                    'throughput')},
+            'collision': {k: phases['collision'][k] for k in ('per_sample_median',
+                                                              'per_sample_p99',
+                                                              'throughput')},
+            'wrench_median': phases['free']['wrench']['median'],
+            'wrench_p99': phases['free']['wrench']['p99'],
+            'collision_wrench_median': phases['collision']['wrench']['median'],
+            'collision_wrench_p99': phases['collision']['wrench']['p99'],
+            'seed_ratio': seed_t / pin_t, 'seed_raw_ratio': seed_raw / pin_t,
+        }
+    return headline
+
+
+def _markdown(results, micro, profiles, plan, settings) -> str:
+    md = ['## Speed: the core alone\n',
+          f'{settings}. Every call timed alone (`time.perf_counter_ns`); single process, '
+          'nothing else of the benchmark running. "per sample" = `Pipeline.process` + ½ '
+          '`Pipeline.add_joint_state` (500 Hz joint states for 1 kHz wrenches): since the '
+          'dynamics run once per joint state (`prediction.py`) and wrenches interpolate, a '
+          'wrench sample alone is cheap and the joint state carries the Pinocchio calls. '
+          '"collision": while the flag is up (the localizer is fed every settled sample '
+          'and estimates once per joint state). The throughput is the wrench rate one core '
+          'sustains with 500 Hz joint states: (1 − 500 Hz × mean joint-state time) / mean '
+          'wrench time (means, not medians: a sustained rate pays every slow call).\n']
+    rows = []
+    for robot, phases in results.items():
+        for phase, entry in phases.items():
+            w, j = entry['wrench'], entry['joint_state']
+            rows.append([common.ROBOT_LABELS[robot], phase, w['count'],
+                         common.fmt(w['median'], 1), common.fmt(w['p99'], 1), j['count'],
+                         common.fmt(j['median'], 1), common.fmt(j['p99'], 1),
+                         common.fmt(entry['per_sample_median'], 1),
+                         common.fmt(entry['per_sample_p99'], 1),
+                         f"{100 * entry['pinocchio_share']:.0f} %",
+                         f"{entry['throughput'] / 1e3:.1f} kHz"])
+    md.append(common.md_table(
+        ['robot', 'phase', 'wrenches', 'process median (µs)', 'process p99 (µs)',
+         'joint states', 'add_joint_state median (µs)', 'add_joint_state p99 (µs)',
+         'per sample median (µs)', 'per sample p99 (µs)', 'in Pinocchio methods',
+         'max wrench rate, one core'], rows))
+    md.append('\nShare of the time (wrapped pass) per Pinocchio-backed method, the rest being '
+              'the Python of the pipeline, joint-state buffer, predictor, detector and '
+              'localizer (the methods include their own few lines of glue: SE3 products, '
+              'array stacking):\n')
+    rows = []
+    for robot, phases in results.items():
+        for phase, entry in phases.items():
+            share = entry['method_share']
+            rows.append([common.ROBOT_LABELS[robot], phase] + [
+                f'{100 * share[name]:.1f} %' for name in PINOCCHIO_METHODS]
+                + [f"{100 * (1 - entry['pinocchio_share']):.1f} %"])
+    md.append(common.md_table(['robot', 'phase'] + [f'`{m}`' for m in PINOCCHIO_METHODS]
+                              + ['Python around them'], rows))
+    md.append('\n### One compensation: Pinocchio against the numpy seed transcription\n')
+    md.append('`test/seed_oracle.py` (imported by path) is a plain numpy transcription of '
+              'the seed\'s Newton-Euler recursion. "as transcribed" re-reads the parameter '
+              'dict on each call (three times); "unpacked once" caches that, which is the '
+              'fair comparison of the recursions. µs per predicted wrench, random states.\n')
+    rows = []
+    names = list(next(iter(micro.values()))['timings'])
+    for name in names:
+        rows.append([name] + sum(([common.fmt(micro[r]['timings'][name]['median'], 1),
+                                   common.fmt(micro[r]['timings'][name]['p99'], 1)]
+                                  for r in micro), []))
+    header = ['call'] + sum(([f'{common.ROBOT_LABELS[r]} median', 'p99'] for r in micro), [])
+    md.append(common.md_table(header, rows))
+    for robot in micro:
+        t = {name: value['median'] for name, value in micro[robot]['timings'].items()}
+        pin_t = t['RobotDynamics.sensor_wrench (Pinocchio rnea + frame change)']
+        as_is = t['seed numpy, as transcribed (re-reads the params each call)']
+        inlined = t['seed numpy, unpacked once, np.cross inlined']
+        md.append(f'\n{common.ROBOT_LABELS[robot]}: the numpy seed takes '
+                  f"{t['seed numpy, params unpacked once'] / pin_t:.0f}× Pinocchio's time "
+                  f'(as transcribed {as_is / pin_t:.0f}×, with a plain 3-vector cross '
+                  f'product {inlined / pin_t:.0f}×); largest difference of the two wrenches '
+                  f"{micro[robot]['max_difference']:.2e} (N, N m).")
+    md.append('\n![speed](figures/speed.png)\n')
+    for robot, table in profiles.items():
+        md.append(f'\n### Profile, {common.ROBOT_LABELS[robot]} (one pass, free motion and '
+                  'the push; cProfile, own time)\n')
+        md.append(table)
+    return '\n'.join(md)
