@@ -160,9 +160,13 @@ class CollisionDetectorNode(Node):
 
     def _on_joint_state(self, msg: JointState):
         self._handle_joint_state(msg)
-        self._drain()
+        if self._settings.take_all:
+            self._drain()
 
     def _on_wrench(self, msg: WrenchStamped):
+        if not self._settings.take_all:
+            self._handle_wrench(msg)
+            return
         # Joint states that arrived meanwhile come first: the wrench is judged with them.
         self._drain_joint_states()
         self._handle_wrench(msg)

@@ -190,6 +190,9 @@ SPECS: Tuple[Spec, ...] = (
          at_most=1_000_000),
     Spec('tare.timeout', 5.0, 'a tare fails when it has not completed within this time, s',
          at_least=0.0, at_most=_INF),
+    Spec('input.take_all', True,
+         'take every queued input message at each executor wake-up (false: one message '
+         "per wake-up, rclpy's default; slower at kHz rates, kept for benchmarks)", True),
     Spec('diagnostics.period', 1.0, 'period of the /diagnostics status, s', True,
          at_least=0.0, at_most=_INF),
     Spec('marker.scale', 0.002,
@@ -217,12 +220,15 @@ class NodeSettings:
         s; period of the /diagnostics status.
     marker_scale : float
         m/N; arrow length of the contact marker per newton.
+    take_all : bool
+        Take every queued input message per executor wake-up.
 
     """
 
     tare_timeout: float
     diagnostics_period: float
     marker_scale: float
+    take_all: bool = True
 
 
 def declare(node: Node) -> None:
@@ -405,7 +411,8 @@ def read_node_settings(source: Union[Node, Mapping[str, Any]]) -> NodeSettings:
     current = _source(source)
     return NodeSettings(tare_timeout=_number(current, 'tare.timeout', positive=True),
                         diagnostics_period=_number(current, 'diagnostics.period', positive=True),
-                        marker_scale=_number(current, 'marker.scale', positive=True))
+                        marker_scale=_number(current, 'marker.scale', positive=True),
+                        take_all=bool(_get(current, 'input.take_all')))
 
 
 def validate_change(current: Mapping[str, Any], changed: Iterable[Parameter]
