@@ -106,39 +106,82 @@ def line_of_action(force: np.ndarray, moment: np.ndarray) -> np.ndarray:
     return np.cross(force, moment) / float(force @ force)
 
 
+def _segments(polylines: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Split polylines (..., k, 3) into segment starts and spans (..., k - 1, 3)."""
+    return polylines[..., :-1, :], polylines[..., 1:, :] - polylines[..., :-1, :]
+
+
+def _pick(candidates: np.ndarray, distances: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Pick per polyline the candidate (..., k - 1, 3) of least distance (..., k - 1)."""
+    best = distances.argmin(axis=-1)
+    return (np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :],
+            np.take_along_axis(distances, best[..., None], axis=-1)[..., 0])
+
+
+def nearest_on_polylines(polylines: np.ndarray, points: np.ndarray
+                         ) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Find the points of polylines (..., k, 3) nearest points (..., 3), and the distances, m.
+
+    Vectorized over the leading axes (one polyline per link): the localizer asks this of
+    every link at every estimate.
+    """
+    starts, spans = _segments(polylines)
+    length2 = np.einsum('...i,...i->...', spans, spans)
+    along = np.einsum('...i,...i->...', points[..., None, :] - starts, spans)
+    u = np.clip(along / np.maximum(length2, 1e-18), 0.0, 1.0)
+    candidates = starts + u[..., None] * spans
+    distances = np.linalg.norm(points[..., None, :] - candidates, axis=-1)
+    return _pick(candidates, distances)
+
+
+def lines_nearest_polylines(origins: np.ndarray, directions: np.ndarray,
+                            polylines: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Find the points of lines origin + s direction (..., 3) nearest polylines (..., k, 3).
+
+    Returns the points on the lines and their distances to the polylines, m. The distance²
+    from a segment point a + u (b - a) to a line is |across (a + u (b - a) - origin)|², with
+    ``across`` the projection perpendicular to the line: a quadratic in u, minimised on
+    [0, 1].
+    """
+    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    starts, spans = _segments(polylines)
+
+    def across(vectors):
+        return vectors - np.einsum('...si,...i->...s', vectors, directions)[..., None] \
+            * directions[..., None, :]
+
+    offset, span = across(starts - origins[..., None, :]), across(spans)
+    span2 = np.einsum('...i,...i->...', span, span)
+    u = np.clip(-np.einsum('...i,...i->...', offset, span) / np.maximum(span2, 1e-18),
+                0.0, 1.0)
+    on_segment = starts + u[..., None] * spans
+    along = np.einsum('...si,...i->...s', on_segment - origins[..., None, :], directions)
+    on_line = origins[..., None, :] + along[..., None] * directions[..., None, :]
+    return _pick(on_line, np.linalg.norm(on_segment - on_line, axis=-1))
+
+
 def nearest_on_polyline(polyline: np.ndarray, point: np.ndarray) -> Tuple[np.ndarray, float]:
     """Point of a polyline (k, 3) nearest ``point`` (3,), and its distance, m."""
-    best, best_distance = polyline[0], math.inf
-    for a, b in zip(polyline[:-1], polyline[1:]):
-        segment = b - a
-        length2 = float(segment @ segment)
-        u = 0.0 if length2 < 1e-18 else min(1.0, max(0.0, float((point - a) @ segment)
-                                                     / length2))
-        candidate = a + u * segment
-        distance = float(np.linalg.norm(point - candidate))
-        if distance < best_distance:
-            best, best_distance = candidate, distance
-    return best, best_distance
+    nearest, distance = nearest_on_polylines(np.asarray(polyline, dtype=float),
+                                             np.asarray(point, dtype=float))
+    return nearest, float(distance)
 
 
 def line_nearest_polyline(origin: np.ndarray, direction: np.ndarray,
                           polyline: np.ndarray) -> Tuple[np.ndarray, float]:
     """Point of the line origin + s direction nearest a polyline, and the distance, m."""
-    direction = direction / np.linalg.norm(direction)
-    across = np.eye(3) - np.outer(direction, direction)
-    best, best_distance = origin, math.inf
-    for a, b in zip(polyline[:-1], polyline[1:]):
-        # Distance² from the segment point a + u (b - a) to the line is |across (.)|², a
-        # quadratic in u: minimise it on [0, 1].
-        offset, span = across @ (a - origin), across @ (b - a)
-        span2 = float(span @ span)
-        u = 0.0 if span2 < 1e-18 else min(1.0, max(0.0, -float(offset @ span) / span2))
-        on_segment = a + u * (b - a)
-        on_line = origin + float((on_segment - origin) @ direction) * direction
-        distance = float(np.linalg.norm(on_segment - on_line))
-        if distance < best_distance:
-            best, best_distance = on_line, distance
-    return best, best_distance
+    on_line, distance = lines_nearest_polylines(
+        np.asarray(origin, dtype=float), np.asarray(direction, dtype=float),
+        np.asarray(polyline, dtype=float))
+    return on_line, float(distance)
+
+
+def _stack(polylines: Sequence[np.ndarray]) -> np.ndarray:
+    """Stack polylines into one (links, k, 3) array, repeating end points to equal k."""
+    k = max(len(p) for p in polylines)
+    return np.array([np.vstack([p] + [p[-1:]] * (k - len(p))) for p in polylines])
 
 
 def _to_sensor(sensor_M_link: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -148,11 +191,12 @@ def _to_sensor(sensor_M_link: np.ndarray, point: np.ndarray) -> np.ndarray:
 def nearest_link(skeletons: Sequence[np.ndarray], sensor_M_links: np.ndarray,
                  point: np.ndarray) -> Tuple[int, float]:
     """Link whose skeleton lies nearest a sensor-frame point, and the distance, m."""
-    distances = [nearest_on_polyline(
-        np.array([_to_sensor(pose, p) for p in skeleton]), point)[1]
-        for skeleton, pose in zip(skeletons, sensor_M_links)]
+    stacked = _stack(skeletons)
+    placed = np.einsum('kij,ksj->ksi', sensor_M_links[:, :3, :3], stacked) \
+        + sensor_M_links[:, None, :3, 3]
+    _, distances = nearest_on_polylines(placed, np.broadcast_to(point, (len(stacked), 3)))
     link = int(np.argmin(distances))
-    return link, distances[link]
+    return link, float(distances[link])
 
 
 class LeastSquaresLocalizer:
@@ -176,6 +220,7 @@ class LeastSquaresLocalizer:
 
     def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig):
         self.skeletons = tuple(np.asarray(s, dtype=float) for s in skeletons)
+        self._skeletons = _stack(self.skeletons)
         self.config = config
         self.reset()
 
@@ -197,12 +242,16 @@ class LeastSquaresLocalizer:
         self._duration = stamp - self._first_stamp
         force, moment = wrench[:3], wrench[3:]
         rotations, translations = sensor_M_links[:, :3, :3], sensor_M_links[:, :3, 3]
-        # A_kᵀA_k = Rᵀ (|F|² I - F Fᵀ) R and A_kᵀb_k = Rᵀ (F × b_k).
+        transposed = rotations.transpose(0, 2, 1)
+        # A_kᵀA_k = Rᵀ (|F|² I - F Fᵀ) R and A_kᵀb_k = Rᵀ (F × b_k), with b_k = M - t × F;
+        # cross products as matrix products ([F]× v = F × v): np.cross costs far more here.
+        skew = np.array([[0.0, -force[2], force[1]], [force[2], 0.0, -force[0]],
+                         [-force[1], force[0], 0.0]])
         gram = float(force @ force) * np.eye(3) - np.outer(force, force)
-        rhs = moment - np.cross(translations, force)
-        self._normal += np.einsum('kji,jl,klm->kim', rotations, gram, rotations)
-        self._rhs += np.einsum('kji,kj->ki', rotations, np.cross(force, rhs))
-        self._b2 += np.einsum('kj,kj->k', rhs, rhs)
+        rhs = moment + translations @ skew.T
+        self._normal += transposed @ (gram @ rotations)
+        self._rhs += (transposed @ (rhs @ skew.T)[:, :, None])[:, :, 0]
+        self._b2 += (rhs * rhs).sum(axis=1)
         self._frames += 1
         self._last = (force, moment, sensor_M_links)
 
@@ -216,45 +265,42 @@ class LeastSquaresLocalizer:
         config = self.config
         values, vectors = np.linalg.eigh(self._normal)
         frames = self._frames
-        # Standard error of a least-squares solution: noise / sqrt(information), with the
+        # Per link, solve in the two well-determined directions (eigenvectors 1, 2); the
+        # weakest (0) is judged by its standard error: noise / sqrt(information), with the
         # information of correlated frames counted once per correlation time.
+        coords = np.einsum('kji,kj->ki', vectors, self._rhs)
+        partial = np.einsum('kij,kj->ki', vectors[:, :, 1:], coords[:, 1:] / values[:, 1:])
+        usable = values[:, 0] > 1e-12 * values[:, 2]
+        weak = np.where(usable, coords[:, 0] / np.where(usable, values[:, 0], 1.0), 0.0)
+        full = partial + vectors[:, :, 0] * weak[:, None]
         independent = min(frames, 1.0 + self._duration / config.correlation_time)
-        candidates = []
-        for i, skeleton in enumerate(self.skeletons):
-            lam, vec = values[i], vectors[i]
-            # Solve in the two well-determined directions; the weakest is judged below.
-            coords = vec.T @ self._rhs[i]
-            strong = coords[1:] / lam[1:]
-            point_partial = vec[:, 1:] @ strong
-            weak = coords[0] / lam[0] if lam[0] > 1e-12 * lam[2] else 0.0
-            point_full = point_partial + vec[:, 0] * weak
-            ssr = max(0.0, self._b2[i] - 2.0 * point_full @ self._rhs[i]
-                      + point_full @ self._normal[i] @ point_full)
-            rms = math.sqrt(ssr / frames)
-            noise = max(rms, config.moment_noise)
-            line_sigma = noise / math.sqrt(max(lam[0] / frames * independent, 1e-30))
-            conditioning = math.sqrt(max(lam[0], 0.0) / lam[2]) if lam[2] > 0 else 0.0
-            determined = line_sigma <= config.max_line_uncertainty
-            if determined:
-                point = point_full
-                _, distance = nearest_on_polyline(skeleton, point)
-            else:
-                point, distance = line_nearest_polyline(point_partial, vec[:, 0], skeleton)
-                ssr = max(0.0, self._b2[i] - 2.0 * point @ self._rhs[i]
-                          + point @ self._normal[i] @ point)
-                rms = math.sqrt(ssr / frames)
-            candidates.append((rms, distance, determined, conditioning, point, i))
-        best_rms = min(c[0] for c in candidates)
-        tied = [c for c in candidates
-                if c[0] <= best_rms * config.residual_tolerance + 0.1 * config.moment_noise]
-        near = [c for c in tied if c[1] <= config.link_margin]
-        rms, distance, determined, conditioning, point, link = min(near or tied,
-                                                                   key=lambda c: c[1])
+        noise = np.maximum(self._rms(full), config.moment_noise)
+        line_sigma = noise / np.sqrt(np.maximum(values[:, 0] / frames * independent, 1e-30))
+        determined = line_sigma <= config.max_line_uncertainty
+        on_line, line_distance = lines_nearest_polylines(partial, vectors[:, :, 0],
+                                                         self._skeletons)
+        _, full_distance = nearest_on_polylines(self._skeletons, full)
+        points = np.where(determined[:, None], full, on_line)
+        distances = np.where(determined, full_distance, line_distance)
+        rms = self._rms(points)
+        conditioning = np.sqrt(np.maximum(values[:, 0], 0.0) / np.maximum(values[:, 2], 1e-300))
+
+        tied = rms <= rms.min() * config.residual_tolerance + 0.1 * config.moment_noise
+        near = tied & (distances <= config.link_margin)
+        pool = np.flatnonzero(near if near.any() else tied)
+        link = int(pool[np.argmin(distances[pool])])
+        point = points[link]
         return ContactEstimate(point=_to_sensor(poses[link], point), link_point=point,
-                               force=force.copy(),
-                               link=link, residual=rms, conditioning=conditioning,
-                               well_conditioned=determined, distance_to_link=distance,
-                               frames=frames)
+                               force=force.copy(), link=link, residual=float(rms[link]),
+                               conditioning=float(conditioning[link]),
+                               well_conditioned=bool(determined[link]),
+                               distance_to_link=float(distances[link]), frames=frames)
+
+    def _rms(self, points: np.ndarray) -> np.ndarray:
+        """RMS over the frames of |M - P × F| for one point per link (links, 3), N m."""
+        ssr = (self._b2 - 2.0 * np.einsum('ki,ki->k', points, self._rhs)
+               + np.einsum('ki,kij,kj->k', points, self._normal, points))
+        return np.sqrt(np.maximum(ssr, 0.0) / self._frames)
 
 
 class ProjectionLocalizer:
