@@ -171,6 +171,10 @@ SPECS: Tuple[Spec, ...] = (
     Spec('joint_state.uncertainty_gain', _JOINT_STATE.uncertainty_gain,
          'factor on the recent change of the causal acceleration estimate, taken as its '
          'error bound (widens the immediate thresholds)', at_least=0.0, at_most=_INF),
+    Spec('joint_state.max_jerk', _JOINT_STATE.max_jerk,
+         "bound on the robot's joint jerk |d(q̈)/dt|, rad/s^3 (its controller's limit): "
+         'the causal acceleration estimate lags half a window, so its error is at most '
+         'max_jerk x that lag (widens the immediate thresholds)', at_least=0.0, at_most=_INF),
     Spec('fail_safe', _PIPELINE.fail_safe,
          'report a collision while the robot state is unknown (no, stale or invalid joint '
          'states)'),
@@ -368,7 +372,8 @@ def read_pipeline_config(source: Union[Node, Mapping[str, Any]]) -> PipelineConf
         timeout=_number(current, 'joint_state_timeout', positive=True),
         accel_window=_number(current, 'joint_state.accel_window', positive=True),
         lookahead=_number(current, 'joint_state.lookahead'),
-        uncertainty_gain=_number(current, 'joint_state.uncertainty_gain'))
+        uncertainty_gain=_number(current, 'joint_state.uncertainty_gain'),
+        max_jerk=_number(current, 'joint_state.max_jerk'))
     localization = LocalizationConfig(
         method=_string(current, 'localization.method', LOCALIZERS),
         moment_noise=_number(current, 'localization.moment_noise'),
