@@ -1,7 +1,7 @@
 """
 Run the benchmarks and regenerate ``bench/REPORT.md`` and ``bench/figures/*.png``.
 
-``bash scripts/bench.sh [--quick] [--only accuracy|speed] [--out DIR] [--jobs N]``
+``bash scripts/bench.sh [--quick] [--only accuracy|speed|dds] [--out DIR] [--jobs N]``
 
 Each part writes its section to ``DIR/sections/<part>.md`` (and its headline figures to
 ``<part>.json``); the report is then assembled from every section present, so
@@ -157,7 +157,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--quick', action='store_true',
                         help='a tiny case (few samples, one push, 1-2 sweep points)')
-    parser.add_argument('--only', choices=PARTS, help='run one part only')
+    parser.add_argument('--only', choices=PARTS + ('dds',),
+                        help='run one part only (the DDS section runs every time)')
     parser.add_argument('--out', type=Path, default=Path(__file__).resolve().parent,
                         help='report directory (default: bench/)')
     parser.add_argument('--jobs', type=int, default=None,
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
     figures.mkdir(parents=True, exist_ok=True)
     facts = common.machine()
     started = time.perf_counter()
-    for part in PARTS if args.only is None else (args.only,):
+    for part in PARTS if args.only is None else (p for p in PARTS if p == args.only):
         _run_part(part, out, figures, facts, args.quick, jobs, args.reuse)
     dds_markdown = _dds_section(out, figures, facts, args.quick)
     report = assemble(out, facts, args.quick, dds_markdown)

@@ -44,6 +44,9 @@ BROKEN = [
     ('unknown D-H convention', 'dh.convention', 'craig'),
     ('missing inertia', 'links.inertia', None),
     ('indefinite inertia', 'links.inertia', [-1e-3] + PAPER_INERTIA[1:]),
+    # every moment positive, yet indefinite (ixx iyy < ixy^2): no diagonal check catches it
+    ('indefinite inertia, positive diagonal', 'links.inertia',
+     PAPER_INERTIA[:1] + [1e-3] + PAPER_INERTIA[2:]),
     ('zero threshold', 'detection.force_threshold', [0.0, 0.4923, 0.4923]),
     ('negative threshold', 'detection.torque_threshold', [0.05, -0.05, 0.05]),
     ('string for a number', 'base.mass', 'heavy'),
