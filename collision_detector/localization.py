@@ -118,6 +118,52 @@ def _pick(candidates: np.ndarray, distances: np.ndarray) -> Tuple[np.ndarray, np
             np.take_along_axis(distances, best[..., None], axis=-1)[..., 0])
 
 
+def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarray,
+                  radii: np.ndarray) -> np.ndarray:
+    """
+    Move points on lines of action to where the lines enter tubes around polylines.
+
+    A link is modelled as a tube of radius r around the skeleton segment nearest the point;
+    the force pushes into the surface, so the contact is where its line, followed
+    ``upstream`` (against the force) from the point nearest the skeleton, leaves the tube:
+    the positive root s of |w0 + s w1| = r, with w0, w1 the parts of the offset and of the
+    direction across the segment. Points whose line misses the tube, or with r = 0, stay.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (..., 3) points on the lines nearest the polylines, m.
+    upstream : numpy.ndarray
+        (..., 3) unit directions against the forces.
+    polylines : numpy.ndarray
+        (..., k, 3) skeletons, m.
+    radii : numpy.ndarray
+        (...,) tube radii, m.
+
+    """
+    starts, spans = _segments(polylines)
+    along = np.einsum('...si,...si->...s', points[..., None, :] - starts, spans)
+    length2 = np.einsum('...si,...si->...s', spans, spans)
+    u = np.clip(along / np.maximum(length2, 1e-18), 0.0, 1.0)
+    distance = np.linalg.norm(points[..., None, :] - (starts + u[..., None] * spans), axis=-1)
+    nearest = distance.argmin(axis=-1)[..., None, None]
+    start = np.take_along_axis(starts, nearest, axis=-2)[..., 0, :]
+    span = np.take_along_axis(spans, nearest, axis=-2)[..., 0, :]
+    norm = np.linalg.norm(span, axis=-1, keepdims=True)
+    axis = np.where(norm > 1e-9, span / np.maximum(norm, 1e-9), 0.0)
+
+    def across(vector):
+        return vector - np.einsum('...i,...i->...', vector, axis)[..., None] * axis
+
+    w0, w1 = across(points - start), across(upstream)
+    a = np.einsum('...i,...i->...', w1, w1)
+    b = np.einsum('...i,...i->...', w0, w1)
+    c = np.einsum('...i,...i->...', w0, w0) - radii * radii
+    root = (-b + np.sqrt(np.maximum(b * b - a * c, 0.0))) / np.maximum(a, 1e-18)
+    move = (radii > 0.0) & (c < 0.0) & (a > 1e-12)
+    return points + np.where(move, root, 0.0)[..., None] * upstream
+
+
 def nearest_on_polylines(polylines: np.ndarray, points: np.ndarray
                          ) -> Tuple[np.ndarray, np.ndarray]:
     """
@@ -215,12 +261,18 @@ class LeastSquaresLocalizer:
         Per link (0 = base), its skeleton polyline (k, 3) in its own frame, m.
     config : LocalizationConfig
         Tolerances.
+    radii : sequence of float, optional
+        Per link, its approximate radius around the skeleton, m (0: unknown): a poorly
+        conditioned point is placed where the line of action enters that tube.
 
     """
 
-    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig):
+    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig,
+                 radii: Optional[Sequence[float]] = None):
         self.skeletons = tuple(np.asarray(s, dtype=float) for s in skeletons)
         self._skeletons = _stack(self.skeletons)
+        self._radii = np.zeros(len(self.skeletons)) if radii is None else np.asarray(
+            radii, dtype=float)
         self.config = config
         self.reset()
 
@@ -279,6 +331,11 @@ class LeastSquaresLocalizer:
         determined = line_sigma <= config.max_line_uncertainty
         on_line, line_distance = lines_nearest_polylines(partial, vectors[:, :, 0],
                                                          self._skeletons)
+        if np.any(self._radii > 0.0):
+            # Against the latest force, in each link's frame.
+            upstream = -np.einsum('kji,j->ki', poses[:, :3, :3], force) / np.linalg.norm(force)
+            on_line = surface_entry(on_line, upstream, self._skeletons, self._radii)
+            _, line_distance = nearest_on_polylines(self._skeletons, on_line)
         _, full_distance = nearest_on_polylines(self._skeletons, full)
         points = np.where(determined[:, None], full, on_line)
         distances = np.where(determined, full_distance, line_distance)
@@ -313,7 +370,10 @@ class ProjectionLocalizer:
     contact on a moving link is assumed still during the collision.
     """
 
-    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig):
+    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig,
+                 radii: Optional[Sequence[float]] = None):
+        # ``radii`` is accepted for a common signature: the seed's method always claims a
+        # point, so it has no fallback to place on a surface.
         self.skeletons = tuple(np.asarray(s, dtype=float) for s in skeletons)
         self.config = config
         self.reset()

@@ -131,6 +131,11 @@ SPECS: Tuple[Spec, ...] = (
          'far end of the last link in its D-H frame, m (3 values); closes the kinematic '
          'skeleton used by the localization; not given: twice the last link centre of mass',
          True),
+    Spec('skeleton.radius', _T.DOUBLE_ARRAY,
+         'approximate radius of the base part and of each link around its skeleton, m '
+         '(n + 1 values, base first); places a contact the frames leave undetermined on the '
+         'surface where the line of action enters it; not given: zeros (the point of the '
+         'line nearest the skeleton)', True),
     Spec('localization.method', _LOCALIZATION.method,
          "contact-point method: 'least_squares' or 'projection' (the seed's)", True),
     # The sensor input.
@@ -208,7 +213,7 @@ REQUIRED = ('joint_names', 'dh.a', 'dh.alpha', 'dh.d', 'links.mass', 'links.com'
             'links.inertia')
 MODEL = ('joint_names', 'dh.convention', 'dh.a', 'dh.alpha', 'dh.d', 'dh.theta_offset',
          'links.mass', 'links.com', 'links.inertia', 'base.mass', 'base.com', 'gravity',
-         'sensor.position', 'sensor.rpy', 'skeleton.tip')
+         'sensor.position', 'sensor.rpy', 'skeleton.tip', 'skeleton.radius')
 
 
 @dataclass(frozen=True)

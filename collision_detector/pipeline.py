@@ -129,7 +129,8 @@ class Pipeline:
         self.predictor = LoadPredictor(dynamics, config.joint_state)
         self.detector = CollisionDetector(config.detection)
         localizer = LOCALIZERS[config.localization.method]
-        self.localizer = localizer(dynamics.skeletons, config.localization)
+        self.localizer = localizer(dynamics.skeletons, config.localization,
+                                   radii=dynamics.description.radii)
         self.bias = np.array(config.bias, dtype=float)
         self.contact: Optional[ContactEstimate] = None
         self._pending: deque = deque()

@@ -104,6 +104,9 @@ class RobotDescription:
     tip : numpy.ndarray
         (3,) far end of the last link in its D-H frame, m: closes the kinematic skeleton
         (the D-H table does not say how long the last link is).
+    radii : numpy.ndarray
+        (n + 1,) approximate radius of the base part and of each link around its skeleton,
+        m (0: unknown). Places a poorly conditioned contact on the surface.
 
     """
 
@@ -114,6 +117,7 @@ class RobotDescription:
     gravity: np.ndarray
     base_M_sensor: np.ndarray
     tip: np.ndarray
+    radii: np.ndarray = None
 
     @property
     def n(self) -> int:
@@ -282,6 +286,13 @@ def description_from_params(params: Mapping[str, Any]) -> RobotDescription:
         tip = 2.0 * coms[-1]
     else:
         tip = _array(params, 'skeleton.tip', 3)
+    radii = params.get('skeleton.radius')
+    if radii is None or (isinstance(radii, (list, tuple)) and len(radii) == 0):
+        radii = np.zeros(n + 1)
+    else:
+        radii = _array(params, 'skeleton.radius', n + 1)
+        if np.any(radii < 0.0):
+            raise ParameterError('skeleton.radius', f'must be >= 0 m, got {radii.tolist()}')
 
     return RobotDescription(joint_names=names, dh=dh, links=links, base=base, gravity=gravity,
-                            base_M_sensor=base_M_sensor, tip=tip)
+                            base_M_sensor=base_M_sensor, tip=tip, radii=radii)

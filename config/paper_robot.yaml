@@ -39,6 +39,11 @@
     base:
       mass: 1.598
       com: [0.0, 0.0, 0.06]
+    skeleton:
+      # Approximate radius of the base part and of links 1-3 around their skeletons, m:
+      # places a contact the frames cannot fix (a steady push on a still robot) on the
+      # surface. The seed gives no geometry; 40 mm is the simulated cell's link radius.
+      radius: [0.04, 0.04, 0.04, 0.04]
     gravity: [0.0, 0.0, -9.80665]
     sensor:
       position: [0.0, 0.0, 0.0]

@@ -461,3 +461,36 @@ def test_projection_localizer_memory_is_bounded(paper_params):
     estimate = localizer.estimate()
     np.testing.assert_allclose(estimate.point, point, atol=1e-9)
     np.testing.assert_allclose(estimate.force, directions[(999 // 50) % 4], atol=1e-12)
+
+
+@pytest.mark.parametrize('tangential', [0.0, 0.3, -0.6])
+def test_steady_push_with_link_radii_lands_on_the_surface(paper_params, tangential):
+    # A tube of radius r around link 2's skeleton (its x axis); a contact on its surface,
+    # pushed into it (radially, or slanted: the line then misses the axis) on a still
+    # robot: the frames fix only the line, the radius fixes the point where it enters.
+    radius = 0.04
+    params = dict(paper_params, **{'skeleton.radius': [radius] * 4})
+    dynamics = RobotDynamics(description_from_params(params))
+    poses = dynamics.sensor_M_links(np.array([0.3, -0.4, 0.5]))
+    angle = 0.7
+    normal = np.array([0.0, math.cos(angle), math.sin(angle)])
+    link_point = np.array([0.1, 0.0, 0.0]) + radius * normal
+    slant = np.array([0.0, -math.sin(angle), math.cos(angle)])
+    link_force = 100.0 * (-normal + tangential * slant) / math.hypot(1.0, tangential)
+    rotation, translation = poses[2][:3, :3], poses[2][:3, 3]
+    point, force = rotation @ link_point + translation, rotation @ link_force
+    config = LocalizationConfig()
+    with_radii = LeastSquaresLocalizer(dynamics.skeletons, config,
+                                       radii=dynamics.description.radii)
+    without = LeastSquaresLocalizer(dynamics.skeletons, config)
+    for k in range(200):
+        wrench = np.concatenate((force, np.cross(point, force)))
+        with_radii.add(0.001 * k, wrench, poses)
+        without.add(0.001 * k, wrench, poses)
+    estimate, bare = with_radii.estimate(), without.estimate()
+    assert not estimate.well_conditioned and not bare.well_conditioned
+    assert estimate.link == 2
+    np.testing.assert_allclose(estimate.point, point, atol=1e-9)
+    # Without radii the point is the line's nearest to the skeleton, inside the link.
+    assert np.linalg.norm(bare.point - point) > 0.5 * radius * math.sqrt(
+        1.0 - (tangential / math.hypot(1.0, tangential)) ** 2) - 1e-6

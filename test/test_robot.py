@@ -267,3 +267,17 @@ def test_rpy_matrix_is_fixed_axis_x_then_y_then_z():
     np.testing.assert_allclose(rpy_matrix((0.0, 0.0, 0.3)), _rz(0.3), atol=1e-15)
     # Roll first about fixed x, then pitch about fixed y: not the other order.
     assert not np.allclose(rpy_matrix((0.3, 0.4, 0.0)), _rx(0.3) @ _ry(0.4))
+
+
+@pytest.mark.parametrize('radii, fragment', [([0.04] * 3, '4 values'),
+                                             ([0.04, -0.01, 0.04, 0.04], '>= 0')])
+def test_skeleton_radius_is_validated(paper_params, radii, fragment):
+    with pytest.raises(ParameterError) as error:
+        description_from_params(dict(paper_params, **{'skeleton.radius': radii}))
+    assert error.value.name == 'skeleton.radius'
+    assert fragment in str(error.value)
+
+
+def test_skeleton_radius_defaults_to_zero(paper_params):
+    description = description_from_params(paper_params)
+    np.testing.assert_array_equal(description.radii, np.zeros(4))
