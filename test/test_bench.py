@@ -58,3 +58,12 @@ def test_quick_push_is_detected_and_located(quick_report):
     assert table2['position'] < 5.0
     assert table2['force'] < 5.0
     assert 0.0 < headline['latency']['median'] < 0.05
+
+
+def test_quick_dds_case_runs(quick_report):
+    # The quick run's one DDS case (the node at 1 kHz, take_all true, real processes on
+    # localhost) reports a row and its figure; no timing is asserted.
+    report = (quick_report / 'REPORT.md').read_text(encoding='utf-8')
+    rows = _table_rows(report, '## Node over DDS')
+    assert rows and rows[0].startswith('| node, take_all true (after) | 1 kHz |'), rows
+    assert (quick_report / 'figures' / 'dds.png').read_bytes()[:8] == PNG_MAGIC

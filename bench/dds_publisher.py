@@ -1,0 +1,248 @@
+"""
+Processes of the DDS benchmark (``bench/dds.py``): the cell's driver, a receiver, a relay.
+
+``python -m bench.dds_publisher publish --rate HZ --warm S --gap S --measure S --out F``
+    The simulated cell as a driver would publish it: ``wrench`` (WrenchStamped, frame
+    ``ft_sensor``) at ``--rate`` Hz and ``joint_states`` at 500 Hz, reliable, depth 100. The
+    streams are computed first (the paper robot's motion cycle, no push), then published on
+    an absolute schedule: sleep until shortly before an event is due, spin the rest. Every
+    header stamp is the wall-clock time (``time.time_ns``) the sample is due, i.e. its
+    acquisition time, so the detector's timeouts see real clocks and a late publication
+    never pairs a sample with a later stamp; the wall-clock time of each wrench's
+    publication is recorded apart. Wrenches stop for ``--gap`` s between the warm-up and the
+    measurement (joint states go on), so what the node outputs after the gap's middle
+    belongs to the measured wrenches. Writes stamps and publication times to ``--out`` (npz).
+``python -m bench.dds_publisher receive --stamped TOPIC [--count TOPIC] --out F``
+    Takes every message of a stamped topic (stamp and wall-clock arrival time) and of an
+    optional Bool topic (arrival times and values) until SIGINT: raw (serialized) takes from a wait
+    set of its own, no executor, the stamp read straight from the CDR bytes, so the
+    receiver costs little and adds little latency.
+``python -m bench.dds_publisher relay``
+    The baseline: a minimal rclpy node, ``wrench`` in, the same WrenchStamped out on
+    ``~/out``, default SingleThreadedExecutor via ``rclpy.spin``.
+"""
+
+import argparse
+from contextlib import ExitStack
+import os
+from pathlib import Path
+import signal
+import struct
+import sys
+import threading
+import time
+
+import numpy as np
+
+JOINT_STATE_RATE = 500.0
+SPIN_NS = 60_000  # spin the last 60 µs before an event instead of sleeping through them
+WRENCH_FRAME = 'ft_sensor'
+
+
+def _qos(reliable: bool, depth: int):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def _streams(rate: float, warm: float, gap: float, measure: float):
+    """Return the merged schedule (offsets ns, kinds, indices) and the prebuilt messages."""
+    from collision_detector.dynamics import RobotDynamics
+    from collision_detector.robot import description_from_params, load_params_file
+    from collision_detector.sim.cell import CellConfig, SimulatedCell
+    from collision_detector.sim.trajectory import MotionCycle
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+
+    root = Path(__file__).resolve().parent.parent
+    description = description_from_params(load_params_file(root / 'config' /
+                                                           'paper_robot.yaml'))
+    cell = SimulatedCell(RobotDynamics(description), MotionCycle(), (),
+                         CellConfig(wrench_rate=rate, joint_state_rate=JOINT_STATE_RATE))
+    s = cell.samples(0.0, warm + gap + measure)
+    keep = (s.wrench_stamps < warm) | (s.wrench_stamps >= warm + gap)
+    wrench_t, wrenches = s.wrench_stamps[keep], s.wrenches[keep]
+    wrench_msgs = []
+    for w in wrenches.tolist():
+        msg = WrenchStamped()
+        msg.header.frame_id = WRENCH_FRAME
+        force, torque = msg.wrench.force, msg.wrench.torque
+        force.x, force.y, force.z, torque.x, torque.y, torque.z = w
+        wrench_msgs.append(msg)
+    names = list(description.joint_names)
+    joint_msgs = [JointState(name=names, position=q, velocity=dq) for q, dq in zip(
+        s.joint_positions.tolist(), s.joint_velocities.tolist())]
+    offsets = np.concatenate((s.joint_stamps, wrench_t))
+    kinds = np.concatenate((np.zeros(s.joint_stamps.size, int), np.ones(wrench_t.size, int)))
+    index = np.concatenate((np.arange(s.joint_stamps.size), np.arange(wrench_t.size)))
+    order = np.argsort(offsets, kind='stable')
+    return ((offsets[order] * 1e9).astype(np.int64).tolist(), kinds[order].tolist(),
+            index[order].tolist(), joint_msgs, wrench_msgs, wrench_t >= warm + gap)
+
+
+def publish(args) -> int:
+    """Publish the cell's streams on the wall clock; save the publication stamps."""
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+
+    offsets, kinds, index, joint_msgs, wrench_msgs, measured = _streams(
+        args.rate, args.warm, args.gap, args.measure)
+    rclpy.init()
+    node = rclpy.create_node('dds_bench_driver')
+    qos = _qos(True, 100)
+    wrench_pub = node.create_publisher(WrenchStamped, 'wrench', qos)
+    joint_pub = node.create_publisher(JointState, 'joint_states', qos)
+    deadline = time.monotonic() + args.match_timeout
+    while (wrench_pub.get_subscription_count() < 1
+           or (args.joints and joint_pub.get_subscription_count() < 1)):
+        if time.monotonic() > deadline:
+            print('dds_publisher: no subscriber matched', file=sys.stderr)
+            return 2
+        time.sleep(0.02)
+    time.sleep(0.5)  # let the other side's matching settle too
+
+    stamps = np.zeros(len(wrench_msgs), np.int64)
+    due_wall = np.zeros(len(wrench_msgs), np.int64)
+    clock, wall, sleep = time.monotonic_ns, time.time_ns, time.sleep
+    cpu_start = os.times()
+    start = clock() + 100_000_000
+    wall_start = wall() + (start - clock())
+    for offset, kind, i in zip(offsets, kinds, index):
+        due = start + offset
+        ahead = due - clock()
+        if ahead > SPIN_NS:
+            sleep((ahead - SPIN_NS) * 1e-9)
+        while clock() < due:
+            pass
+        msg = wrench_msgs[i] if kind else joint_msgs[i]
+        stamp = msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(wall_start + offset, 1_000_000_000)
+        if kind:
+            stamps[i] = wall()
+            wrench_pub.publish(msg)
+            due_wall[i] = wall_start + offset
+        else:
+            joint_pub.publish(msg)
+    cpu_end = os.times()
+    time.sleep(0.3)  # the last samples leave before the participant goes
+    np.savez(args.out, published=stamps, due=due_wall, measured=measured,
+             wall_start=wall_start, joints=len(joint_msgs),
+             window=np.array([wall_start + int((args.warm + args.gap) * 1e9),
+                              wall_start + int((args.warm + args.gap + args.measure) * 1e9)]),
+             gap_middle=wall_start + int((args.warm + 0.5 * args.gap) * 1e9),
+             cpu=(cpu_end.user + cpu_end.system) - (cpu_start.user + cpu_start.system))
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def receive(args) -> int:
+    """Take every message of the given topics until SIGINT; save stamps and arrivals."""
+    from geometry_msgs.msg import WrenchStamped
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import Bool
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    node = rclpy.create_node('dds_bench_receiver')
+    qos = _qos(True, 1000)
+    stamped = node.create_subscription(WrenchStamped, args.stamped, lambda _: None, qos,
+                                       raw=True)
+    count = (node.create_subscription(Bool, args.count, lambda _: None, qos, raw=True)
+             if args.count else None)
+    topics = [args.stamped] + ([args.count] if args.count else [])
+    while not stop.is_set() and any(node.count_publishers(t) < 1 for t in topics):
+        time.sleep(0.02)
+    time.sleep(0.3)
+    Path(args.ready).write_text('ready\n', encoding='utf-8')
+
+    stamps, arrivals, counted, flags = [], [], [], []
+    unpack, wall = struct.Struct('<iI').unpack_from, time.time_ns
+    wait_set = _rclpy.WaitSet(2 if count else 1, 0, 0, 0, 0, 0, node.context.handle)
+    with ExitStack() as stack:
+        handles = [s.handle for s in (stamped, count) if s is not None]
+        for handle in handles:
+            stack.enter_context(handle)
+        stack.enter_context(node.context.handle)
+        take_stamped = handles[0].take_message
+        take_count = handles[1].take_message if count else None
+        while not stop.is_set():
+            wait_set.clear_entities()
+            for handle in handles:
+                wait_set.add_subscription(handle)
+            wait_set.wait(100_000_000)
+            while True:
+                taken = take_stamped(WrenchStamped, True)
+                if taken is None:
+                    break
+                arrivals.append(wall())
+                data = taken[0]
+                sec, nanosec = unpack(data, 4)  # after the 4-byte CDR encapsulation header
+                stamps.append(sec * 1_000_000_000 + nanosec)
+            while take_count is not None:
+                taken = take_count(Bool, True)
+                if taken is None:
+                    break
+                counted.append(wall())
+                flags.append(taken[0][4])  # the Bool's one byte, after the CDR header
+    np.savez(args.out, stamps=np.array(stamps, np.int64),
+             arrivals=np.array(arrivals, np.int64), counted=np.array(counted, np.int64),
+             flags=np.array(flags, bool))
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def relay(args) -> int:
+    """Spin the minimal relay until SIGINT: WrenchStamped in, the same out."""
+    from geometry_msgs.msg import WrenchStamped
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init()
+    node = rclpy.create_node('relay')
+    out = node.create_publisher(WrenchStamped, '~/out', _qos(True, 100))
+    node.create_subscription(WrenchStamped, 'wrench', out.publish, _qos(False, 200))
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(argv=None) -> int:
+    """Parse the role and its options and run it."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    roles = parser.add_subparsers(dest='role', required=True)
+    pub = roles.add_parser('publish')
+    pub.add_argument('--rate', type=float, default=1000.0, help='wrench rate, Hz')
+    pub.add_argument('--warm', type=float, default=2.0, help='warm-up, s')
+    pub.add_argument('--gap', type=float, default=0.5, help='wrench pause after it, s')
+    pub.add_argument('--measure', type=float, default=10.0, help='measured stream, s')
+    pub.add_argument('--joints', type=int, default=1,
+                     help='1: wait for a joint_states subscriber too')
+    pub.add_argument('--match-timeout', type=float, default=30.0)
+    pub.add_argument('--out', required=True)
+    rec = roles.add_parser('receive')
+    rec.add_argument('--stamped', required=True)
+    rec.add_argument('--count', default='')
+    rec.add_argument('--ready', required=True, help='file written once matched')
+    rec.add_argument('--out', required=True)
+    roles.add_parser('relay')
+    args = parser.parse_args(argv)
+    return {'publish': publish, 'receive': receive, 'relay': relay}[args.role](args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
