@@ -138,7 +138,9 @@ class RobotDynamics:
             N/(rad/s^2) and N m/(rad/s^2), sensor frame.
 
         """
-        centroidal = pin.computeCentroidalMap(self.model, self.data, q)
+        # (6, n); Pinocchio returns a flat (6,) for a single joint.
+        centroidal = np.asarray(pin.computeCentroidalMap(self.model, self.data, q)).reshape(
+            6, self.n)
         # Ag maps ddq to the rate of momentum at the centre of mass, world axes; move the
         # angular part to the origin of {0}, then to the sensor; the sensor reads minus it.
         linear = centroidal[:3]

@@ -194,19 +194,13 @@ class JointStateBuffer:
             anything else wrong rejects the whole message.
 
         """
-        if not math.isfinite(stamp):
-            return f'joint state stamp is not finite ({stamp})'
         names = tuple(names)
-        if len(names) != len(positions):
-            return f'joint state has {len(names)} names but {len(positions)} positions'
-        order = self._order(names)
-        if isinstance(order, str):
-            return order
-        position = np.asarray(positions, dtype=float)[order]
-        if not np.all(np.isfinite(position)):
-            return 'joint state positions are not finite: ' + ', '.join(
-                name for name, value in zip(self.joint_names, position)
-                if not math.isfinite(value))
+        checked = self._positions_of(names, positions)
+        if isinstance(checked, str):
+            return checked
+        if not math.isfinite(stamp) or stamp <= 0.0:
+            return f'joint state stamp {stamp} is not a valid time'
+        order, position = checked
         problem = None
         velocity = None
         if len(velocities):
@@ -233,6 +227,25 @@ class JointStateBuffer:
         self._fits.clear()
         self.version += 1
         return problem
+
+    def check(self, names: Sequence[str], positions: Sequence[float]) -> Optional[str]:
+        """Say what would make a message with these names and positions rejected, if any."""
+        checked = self._positions_of(tuple(names), positions)
+        return checked if isinstance(checked, str) else None
+
+    def _positions_of(self, names: Tuple[str, ...], positions: Sequence[float]):
+        """Return (order, positions in model order), or a problem string."""
+        if len(names) != len(positions):
+            return f'joint state has {len(names)} names but {len(positions)} positions'
+        order = self._order(names)
+        if isinstance(order, str):
+            return order
+        position = np.asarray(positions, dtype=float)[order]
+        if not np.all(np.isfinite(position)):
+            return 'joint state positions are not finite: ' + ', '.join(
+                name for name, value in zip(self.joint_names, position)
+                if not math.isfinite(value))
+        return order, position
 
     def _order(self, names: Tuple[str, ...]):
         """Map a message's names to model order (indices), or say what is wrong."""

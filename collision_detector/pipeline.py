@@ -182,8 +182,12 @@ class Pipeline:
     def add_joint_state(self, stamp: float, names: Sequence[str], positions: Sequence[float],
                         velocities: Sequence[float] = ()) -> Optional[str]:
         """Store a joint state (s, names, rad, rad/s); returns what was wrong, if anything."""
+        joints = self.predictor.joints
         problem = None
-        if self._time_jumped_back(stamp, self.predictor.joints.latest_stamp):
+        # Only a message that would be stored counts as time jumping back: a stray one
+        # (unstamped, another driver's joints) is rejected without wiping the state.
+        if (math.isfinite(stamp) and stamp > 0.0 and joints.check(names, positions) is None
+                and self._time_jumped_back(stamp, joints.latest_stamp)):
             self.reset()
             problem = 'joint state time jumped back; buffers reset'
         stored = self.predictor.add(stamp, names, positions, velocities)
@@ -238,11 +242,12 @@ class Pipeline:
             active = self.detector.update(stamp, True, False)
             return SampleResult(stamp=stamp, collision=True, contact=self.contact if active
                                 else None, fault='sensor saturated', onset=False)
-        self._last_stamp = stamp
-
         predicted, widening = self.predictor.immediate(stamp)
         if predicted is None:
+            # Not judged: its stamp does not move the clock (a stamp far ahead would make
+            # the next good one look like time jumping back).
             return self._unknown(stamp, widening)
+        self._last_stamp = stamp
         compensated = wrench - predicted - self.bias
         thresholds = self._thresholds + widening
         exceeded, calm = self._judge(compensated, thresholds)
