@@ -6,9 +6,15 @@ All the numbers live in :class:`~collision_detector.pipeline.Pipeline`; this nod
 one ``~/collision`` Bool per wrench sample, the compensated wrench, the contact point and
 an RViz arrow while a collision is active, ``/diagnostics`` every ``diagnostics.period`` and
 the ``~/tare`` service.
+
+The per-sample traffic skips rclpy's Python message objects: both inputs are taken serialized
+and parsed by :mod:`~collision_detector.cdr`, and ``~/collision`` and
+``~/compensated_wrench`` are published as bytes serialized there (the rare outputs, contact
+point, marker and diagnostics, are ordinary messages).
 """
 
 from collections import deque
+import math
 import signal
 import sys
 import threading
@@ -40,6 +46,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
+from . import cdr
 from . import params
 from .dynamics import RobotDynamics
 from .pipeline import Pipeline
@@ -101,18 +108,17 @@ class CollisionDetectorNode(Node):
         self._point_pub = self.create_publisher(PointStamped, '~/contact_point', EVENT_QOS)
         self._marker_pub = self.create_publisher(Marker, '~/contact_marker', EVENT_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # raw: the callbacks and _take get the serialized bytes, parsed by cdr.
         self._wrench_sub = self.create_subscription(WrenchStamped, 'wrench', self._on_wrench,
-                                                    SENSOR_QOS)
+                                                    SENSOR_QOS, raw=True)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
-                                                   self._on_joint_state, SENSOR_QOS)
+                                                   self._on_joint_state, SENSOR_QOS, raw=True)
         # A group of its own: the awaiting tare holds it, the inputs and timers stay served.
         self.create_service(Trigger, '~/tare', self._on_tare,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(self._settings.diagnostics_period, self._publish_diagnostics)
 
         # Reused output messages (publish serializes at once).
-        self._collision_msg = Bool()
-        self._compensated_msg = WrenchStamped()
         self._point_msg = PointStamped()
         self._marker_msg = Marker(ns='contact', id=0, type=Marker.ARROW, action=Marker.ADD,
                                   points=[Point(), Point()])
@@ -158,12 +164,12 @@ class CollisionDetectorNode(Node):
 
     # -- inputs -------------------------------------------------------------------------
 
-    def _on_joint_state(self, msg: JointState):
+    def _on_joint_state(self, msg: bytes):
         self._handle_joint_state(msg)
         if self._settings.take_all:
             self._drain()
 
-    def _on_wrench(self, msg: WrenchStamped):
+    def _on_wrench(self, msg: bytes):
         if not self._settings.take_all:
             self._handle_wrench(msg)
             return
@@ -192,10 +198,14 @@ class CollisionDetectorNode(Node):
             self._handle_joint_state(msg)
             msg = _take(self._joint_sub)
 
-    def _handle_joint_state(self, msg: JointState):
-        stamp = msg.header.stamp
-        problem = self.pipeline.add_joint_state(stamp.sec + stamp.nanosec * 1e-9, msg.name,
-                                                msg.position, msg.velocity)
+    def _handle_joint_state(self, data: bytes):
+        try:
+            sec, nanosec, _, names, position, velocity = cdr.parse_joint_state(data)
+        except ValueError as error:
+            problem = f'malformed joint state message ignored: {error}'
+        else:
+            problem = self.pipeline.add_joint_state(sec + nanosec * 1e-9, names, position,
+                                                    velocity)
         self._joints_received = time.monotonic()
         self._period_joints += 1
         if problem is not None:
@@ -203,31 +213,27 @@ class CollisionDetectorNode(Node):
             self._period_joint_problems += 1
             self.get_logger().warning(problem, throttle_duration_sec=LOG_THROTTLE)
 
-    def _handle_wrench(self, msg: WrenchStamped):
-        header = msg.header
-        stamp = header.stamp.sec + header.stamp.nanosec * 1e-9
-        force, torque = msg.wrench.force, msg.wrench.torque
-        result = self.pipeline.process(
-            stamp, np.array((force.x, force.y, force.z, torque.x, torque.y, torque.z)),
-            header.frame_id)
-        frame = self._config.sensor_frame_id or header.frame_id
+    def _handle_wrench(self, data: bytes):
+        try:
+            sec, nanosec, frame_id, wrench = cdr.parse_wrench_stamped(data)
+        except ValueError as error:
+            self._handle_malformed_wrench(error)
+            return
+        stamp = sec + nanosec * 1e-9
+        result = self.pipeline.process(stamp, np.array(wrench), frame_id)
+        frame = self._config.sensor_frame_id or frame_id
 
-        self._collision_msg.data = result.collision
-        self._collision_pub.publish(self._collision_msg)
+        self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         if result.compensated is not None:
-            out = self._compensated_msg
-            out.header.stamp = header.stamp
-            out.header.frame_id = frame
-            (out.wrench.force.x, out.wrench.force.y, out.wrench.force.z, out.wrench.torque.x,
-             out.wrench.torque.y, out.wrench.torque.z) = result.compensated.tolist()
-            self._compensated_pub.publish(out)
+            self._compensated_pub.publish(cdr.serialize_wrench_stamped(
+                sec, nanosec, frame, result.compensated.tolist()))
 
         active = self.pipeline.collision
         if active != self._active:
             self._active = active
-            self._on_collision_edge(active, stamp, header, frame)
+            self._on_collision_edge(active, stamp, sec, nanosec, frame)
         if result.contact is not None:
-            self._publish_contact(result.contact, stamp, header, frame)
+            self._publish_contact(result.contact, stamp, sec, nanosec, frame)
         if result.tare is not None:
             self._finish_tare(result.tare)
 
@@ -235,7 +241,7 @@ class CollisionDetectorNode(Node):
         self._period_wrenches += 1
         self._wrench_received = time.monotonic()
         self._wrench_stamps.append(stamp)
-        self._input_frame = header.frame_id
+        self._input_frame = frame_id
         self._faulted = result.fault is not None
         if self._faulted:
             self._last_fault = result.fault
@@ -243,26 +249,49 @@ class CollisionDetectorNode(Node):
             self.get_logger().warning(f'wrench sample at {stamp:.6f} s: {result.fault}',
                                       throttle_duration_sec=LOG_THROTTLE)
 
+    def _handle_malformed_wrench(self, error: ValueError):
+        """
+        Judge a wrench message that cannot be parsed as a sample whose reading is unknown.
+
+        The pipeline judges a non-finite reading without touching its state (fail-safe:
+        a collision); the message has no usable stamp or frame, so no contact is published
+        for it and the stamp history the stop check uses is left alone.
+        """
+        result = self.pipeline.process(math.nan, np.full(6, np.nan), self._config.sensor_frame_id)
+        collision = result.collision
+        if result.compensated is not None or result.fault is None:  # never: the core judged it
+            collision = self._config.fail_safe or self.pipeline.collision
+        self._collision_pub.publish(cdr.BOOL_TRUE if collision else cdr.BOOL_FALSE)
+        fault = f'malformed wrench message: {error}'
+        self._samples += 1
+        self._period_wrenches += 1
+        self._wrench_received = time.monotonic()
+        self._faulted = True
+        self._last_fault = fault
+        self._period_faults += 1
+        self.get_logger().warning(fault, throttle_duration_sec=LOG_THROTTLE)
+
     # -- outputs ------------------------------------------------------------------------
 
-    def _on_collision_edge(self, active: bool, stamp: float, header, frame: str):
+    def _on_collision_edge(self, active: bool, stamp: float, sec: int, nanosec: int,
+                           frame: str):
         if active:
             self._collisions += 1
             self.get_logger().info(f'collision at {stamp:.6f} s')
             return
         self.get_logger().info(f'collision ended at {stamp:.6f} s')
         delete = Marker(ns='contact', id=0, action=Marker.DELETE)
-        delete.header.stamp = header.stamp
+        delete.header.stamp.sec, delete.header.stamp.nanosec = sec, nanosec
         delete.header.frame_id = frame
         self._marker_pub.publish(delete)
         self._marker_stamp = -np.inf
 
-    def _publish_contact(self, contact, stamp: float, header, frame: str):
+    def _publish_contact(self, contact, stamp: float, sec: int, nanosec: int, frame: str):
         self._last_contact = contact
         if not contact.well_conditioned:
             self._period_poor = True
         point = self._point_msg
-        point.header.stamp = header.stamp
+        point.header.stamp.sec, point.header.stamp.nanosec = sec, nanosec
         point.header.frame_id = frame
         point.point.x, point.point.y, point.point.z = contact.point.tolist()
         self._point_pub.publish(point)
@@ -270,7 +299,7 @@ class CollisionDetectorNode(Node):
             return
         self._marker_stamp = stamp
         marker = self._marker_msg
-        marker.header.stamp = header.stamp
+        marker.header.stamp.sec, marker.header.stamp.nanosec = sec, nanosec
         marker.header.frame_id = frame
         tail = contact.point - contact.force * self._settings.marker_scale
         marker.points[0].x, marker.points[0].y, marker.points[0].z = tail.tolist()
@@ -390,7 +419,7 @@ class CollisionDetectorNode(Node):
 
 
 def _take(subscription):
-    """Take one queued message of a subscription, None when its queue is empty."""
+    """Take one queued message (bytes for a raw subscription), None when none is queued."""
     try:
         with subscription.handle:
             taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
