@@ -186,8 +186,9 @@ class Pipeline:
         problem = None
         # Only a message that would be stored counts as time jumping back: a stray one
         # (unstamped, another driver's joints) is rejected without wiping the state.
-        if (math.isfinite(stamp) and stamp > 0.0 and joints.check(names, positions) is None
-                and self._time_jumped_back(stamp, joints.latest_stamp)):
+        if (math.isfinite(stamp) and stamp > 0.0
+                and self._time_jumped_back(stamp, joints.latest_stamp)
+                and joints.check(names, positions) is None):
             self.reset()
             problem = 'joint state time jumped back; buffers reset'
         stored = self.predictor.add(stamp, names, positions, velocities)
