@@ -1,0 +1,209 @@
+"""
+Serialized (CDR) ROS 2 messages without rclpy's Python message objects.
+
+rclpy turns every message taken or published into a Python object field by field, and at kHz
+rates that costs more than the detector itself. The node therefore takes its inputs and
+publishes its per-sample outputs serialized, and this module reads and writes those bytes:
+``geometry_msgs/WrenchStamped`` and ``sensor_msgs/JointState`` in, ``std_msgs/Bool`` and
+``geometry_msgs/WrenchStamped`` out.
+
+The format is XCDR1 (plain CDR) as rmw_fastrtps writes it: a 4-byte encapsulation header
+(``00 01``: little endian, ``00 00``: big endian, then two option bytes), then the fields,
+each aligned to its size (4 for int32, uint32, string and sequence lengths, 8 for float64),
+counted from the byte after the header. A string is its uint32 length including the NUL
+terminator, its UTF-8 bytes and the NUL; a sequence is its uint32 element count and the
+elements (an empty sequence of float64 has no alignment padding). Bytes after the last
+field (rmw may pad the buffer) are ignored.
+
+Malformed or truncated input raises :class:`ValueError` with what was wrong; a parser never
+returns part of a message.
+"""
+
+from functools import lru_cache
+import struct
+from typing import Sequence, Tuple
+
+# Encapsulation header -> struct byte order.
+_ORDERS = {b'\x00\x01': '<', b'\x00\x00': '>'}
+_LE_HEADER = b'\x00\x01\x00\x00'
+_HEAD = {order: struct.Struct(order + 'iII') for order in '<>'}  # sec, nanosec, strlen
+_UINT32 = {order: struct.Struct(order + 'I') for order in '<>'}
+_WRENCH = {order: struct.Struct(order + '6d') for order in '<>'}
+_PREFIX = 4  # bytes of the encapsulation header
+_STAMP_AND_LENGTH = _PREFIX + 12  # sec, nanosec, frame_id's length
+
+# std_msgs/Bool as serialize_message writes it: the header, the byte, padding to 4.
+BOOL_TRUE = _LE_HEADER + b'\x01\x00\x00\x00'
+BOOL_FALSE = _LE_HEADER + b'\x00\x00\x00\x00'
+
+Wrench = Tuple[float, float, float, float, float, float]
+
+
+def _order(data: bytes) -> str:
+    if len(data) < _PREFIX:
+        raise ValueError(f'truncated CDR message: {len(data)} bytes, no encapsulation header')
+    order = _ORDERS.get(bytes(data[:2]))
+    if order is None:
+        raise ValueError(f'unsupported CDR encapsulation {bytes(data[:2]).hex()} '
+                         '(expected 0000 or 0001, plain CDR)')
+    return order
+
+
+def _align(offset: int, size: int) -> int:
+    """Return ``offset`` (absolute) aligned to ``size`` relative to the header's end."""
+    return offset + (-(offset - _PREFIX) % size)
+
+
+def _string(data: bytes, offset: int, length: int, what: str) -> str:
+    """Decode a CDR string of ``length`` bytes (NUL included) at ``offset``."""
+    if length == 0:  # some writers send an empty string without its NUL
+        return ''
+    end = offset + length
+    if end > len(data):
+        raise ValueError(f'truncated CDR message: {what} needs {length} bytes at {offset}, '
+                         f'message has {len(data)}')
+    if data[end - 1] != 0:
+        raise ValueError(f'malformed CDR message: {what} is not NUL-terminated')
+    text = bytes(data[offset:end - 1])
+    if b'\x00' in text:  # a C string would end there: not what the sender meant
+        raise ValueError(f'malformed CDR message: {what} contains a NUL character')
+    try:
+        return text.decode('utf-8')
+    except UnicodeDecodeError as error:
+        raise ValueError(f'malformed CDR message: {what} is not UTF-8 ({error})') from None
+
+
+def _uint32(data: bytes, offset: int, order: str, what: str) -> Tuple[int, int]:
+    """Read an aligned uint32 at or after ``offset``; return it and the offset after it."""
+    offset = _align(offset, 4)
+    if offset + 4 > len(data):
+        raise ValueError(f'truncated CDR message: no room for {what} at {offset}, message '
+                         f'has {len(data)} bytes')
+    return _UINT32[order].unpack_from(data, offset)[0], offset + 4
+
+
+@lru_cache(maxsize=64)
+def _doubles(order: str, count: int) -> struct.Struct:
+    return struct.Struct(f'{order}{count}d')
+
+
+def _float64s(data: bytes, offset: int, order: str, what: str,
+              skip: bool = False) -> Tuple[Tuple[float, ...], int]:
+    """Read a sequence of float64; return it (empty when ``skip``) and the offset after it."""
+    count, offset = _uint32(data, offset, order, f'the length of {what}')
+    if count == 0:
+        return (), offset
+    offset = _align(offset, 8)
+    end = offset + 8 * count
+    if end > len(data):
+        raise ValueError(f'truncated CDR message: {what} has {count} elements, needs '
+                         f'{8 * count} bytes at {offset}, message has {len(data)}')
+    if skip:
+        return (), end
+    return _doubles(order, count).unpack_from(data, offset), end
+
+
+def _header(data: bytes, order: str) -> Tuple[int, int, str, int]:
+    """Read std_msgs/Header; return sec, nanosec, frame_id and the offset after it."""
+    if len(data) < _STAMP_AND_LENGTH:
+        raise ValueError(f'truncated CDR message: {len(data)} bytes, the header needs '
+                         f'at least {_STAMP_AND_LENGTH}')
+    sec, nanosec, length = _HEAD[order].unpack_from(data, _PREFIX)
+    frame_id = _string(data, _STAMP_AND_LENGTH, length, 'header.frame_id')
+    return sec, nanosec, frame_id, _STAMP_AND_LENGTH + length
+
+
+def parse_wrench_stamped(data: bytes) -> Tuple[int, int, str, Wrench]:
+    """
+    Parse a serialized geometry_msgs/WrenchStamped.
+
+    Returns
+    -------
+    tuple
+        ``(stamp_sec, stamp_nanosec, frame_id, (fx, fy, fz, tx, ty, tz))``.
+
+    Raises
+    ------
+    ValueError
+        The bytes are truncated or malformed.
+
+    """
+    order = _order(data)
+    sec, nanosec, frame_id, offset = _header(data, order)
+    offset = _align(offset, 8)
+    if offset + 48 > len(data):
+        raise ValueError(f'truncated CDR message: the wrench needs 48 bytes at {offset}, '
+                         f'message has {len(data)}')
+    return sec, nanosec, frame_id, _WRENCH[order].unpack_from(data, offset)
+
+
+def parse_joint_state(data: bytes) -> Tuple[int, int, str, Tuple[str, ...],
+                                            Tuple[float, ...], Tuple[float, ...]]:
+    """
+    Parse a serialized sensor_msgs/JointState (the efforts are checked, not returned).
+
+    The sequences are returned as the message has them, whatever their lengths.
+
+    Returns
+    -------
+    tuple
+        ``(stamp_sec, stamp_nanosec, frame_id, names, positions, velocities)``.
+
+    Raises
+    ------
+    ValueError
+        The bytes are truncated or malformed.
+
+    """
+    order = _order(data)
+    sec, nanosec, frame_id, offset = _header(data, order)
+    count, offset = _uint32(data, offset, order, 'the number of names')
+    if count > (len(data) - offset) // 4:  # every string has at least its length
+        raise ValueError(f'truncated CDR message: {count} names cannot fit in '
+                         f'{len(data)} bytes')
+    names = []
+    for k in range(count):
+        what = f'name[{k}]'
+        length, offset = _uint32(data, offset, order, f'the length of {what}')
+        names.append(_string(data, offset, length, what))
+        offset += length
+    position, offset = _float64s(data, offset, order, 'position')
+    velocity, offset = _float64s(data, offset, order, 'velocity')
+    _float64s(data, offset, order, 'effort', skip=True)
+    return sec, nanosec, frame_id, tuple(names), position, velocity
+
+
+@lru_cache(maxsize=16)
+def _wrench_writer(frame_id: str) -> Tuple[struct.Struct, bytes]:
+    if '\x00' in frame_id:
+        raise ValueError('frame_id contains a NUL character')
+    encoded = frame_id.encode('utf-8')
+    length = len(encoded) + 1  # the NUL
+    padding = -(12 + length) % 8
+    return struct.Struct(f'<4siII{length}s{padding}x6d'), encoded
+
+
+def serialize_bool(value: bool) -> bytes:
+    """Serialize a std_msgs/Bool as rclpy's serialize_message does."""
+    return BOOL_TRUE if value else BOOL_FALSE
+
+
+def serialize_wrench_stamped(sec: int, nanosec: int, frame_id: str,
+                             wrench: Sequence[float]) -> bytes:
+    """
+    Serialize a geometry_msgs/WrenchStamped (little endian, as rmw_fastrtps does).
+
+    The bytes equal rclpy's serialize_message but for the alignment padding (zeros here,
+    whatever was in the buffer there).
+
+    Raises
+    ------
+    ValueError
+        A stamp out of range, a wrench not of 6 floats, or a frame_id with a NUL.
+
+    """
+    writer, encoded = _wrench_writer(frame_id)
+    try:
+        return writer.pack(_LE_HEADER, sec, nanosec, len(encoded) + 1, encoded, *wrench)
+    except struct.error as error:
+        raise ValueError(f'cannot serialize the WrenchStamped: {error}') from None
