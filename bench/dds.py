@@ -268,7 +268,8 @@ def _categories(stats: pstats.Stats) -> tuple:
             category = 'idle (waiting in the wait set)'
         elif 'take_message' in name:
             category = 'rclpy take (rmw take, CDR deserialization, to Python)'
-        elif '_rclpy' in name and name.endswith(('.publish>', "'publish'")):
+        elif '_rclpy' in name and name.endswith(('.publish>', "'publish'", '.publish_raw>',
+                                                 "'publish_raw'")):
             category = 'rclpy publish (from Python, CDR serialization, rmw write)'
         elif '/rclpy/' in filename or (filename == '~' and '_rclpy' in name):
             category = 'rclpy executor and wrappers (wait-set build, dispatch, handles)'

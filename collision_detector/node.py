@@ -30,7 +30,7 @@ from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import rclpy
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
@@ -113,9 +113,10 @@ class CollisionDetectorNode(Node):
                                                     SENSOR_QOS, raw=True)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_state, SENSOR_QOS, raw=True)
-        # A group of its own: the awaiting tare holds it, the inputs and timers stay served.
+        # Reentrant: while a tare awaits its samples the inputs and timers stay served, and
+        # a second request is answered at once (refused: a tare is in progress).
         self.create_service(Trigger, '~/tare', self._on_tare,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+                            callback_group=ReentrantCallbackGroup())
         self.create_timer(self._settings.diagnostics_period, self._publish_diagnostics)
 
         # Reused output messages (publish serializes at once).
