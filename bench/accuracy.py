@@ -599,9 +599,11 @@ def _report(r: dict, plan: dict, figures, facts: dict, quick: bool) -> dict:
     md.append('### Position error against the spread of force directions\n')
     md.append('At 0° on a still robot (the pushes during the holds: 2, 6, 9, 10) every frame '
               'has the same line of action, so the point is undetermined along it: '
-              "`least_squares` then returns the point of the line nearest the link's "
-              'skeleton and marks it poorly conditioned; the projection method has no such '
-              'fallback (it always claims an estimate).\n')
+              '`least_squares` then marks it poorly conditioned and places it where the '
+              "line enters the link's tube (`skeleton.radius`, 40 mm in "
+              "`config/paper_robot.yaml`: exact for the cell's radial pushes, not for "
+              'slanted ones); the projection method has no such fallback (it always claims '
+              'an estimate).\n')
     body = []
     for w, s in zip(wanders, wander_series):
         body.append([f'{w:g}', common.fmt(s['least_squares']['median']),
