@@ -120,7 +120,7 @@ def push_task(sigma_f: float, seed: int, wander_deg: float, indices, model=None)
     for index in indices:
         push = pushes[index]
         cell = SimulatedCell(dynamics, motion, (push,), _cell_config(sigma_f, seed))
-        events = list(common.window_events(cell, push.onset - LEAD, push.release + TAIL))
+        events = list(cell.run(push.release + TAIL, t_start=push.onset - LEAD))
         for method in common.METHODS:
             pipeline = Pipeline(_detector(model), common.pipeline_config('paper', method))
             score = replay(pipeline, events, (push,))
@@ -139,7 +139,7 @@ def free_task(sigma_f: float, seed: int, t_start: float, t_end: float, model=Non
     pipeline = Pipeline(_detector(model), common.pipeline_config('paper'))
     scorer = Scorer(())
     flagged = 0
-    for event in common.window_events(cell, t_start, t_end):
+    for event in cell.run(t_end, t_start=t_start):
         if event[0] == 'joint_state':
             _, stamp, names, q, dq = event
             pipeline.add_joint_state(stamp, names, q, dq)
@@ -167,7 +167,7 @@ def trace_task(index: int, quick: bool) -> dict:
     t_start, t_end = (push.onset - 0.3, push.release + 0.3) if quick else (0.0, motion.period)
     pipeline = Pipeline(common.dynamics('paper'), common.pipeline_config('paper'))
     stamps, compensated, thresholds, flags, contact = [], [], [], [], []
-    for event in common.window_events(cell, t_start, t_end):
+    for event in cell.run(t_end, t_start=t_start):
         if event[0] == 'joint_state':
             _, stamp, names, q, dq = event
             pipeline.add_joint_state(stamp, names, q, dq)

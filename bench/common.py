@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 import platform
 import sys
-from typing import Iterator, Optional, Sequence
+from typing import Optional, Sequence
 
 from collision_detector.detection import DetectionConfig
 from collision_detector.dynamics import RobotDynamics
@@ -81,31 +81,6 @@ def perturbed_description(robot: str, level: float, seed: int):
         com = link.com * (1.0 + rng.uniform(-level, level, 3))
         links.append(replace(link, mass=float(mass), com=com))
     return replace(true, links=tuple(links))
-
-
-def window_events(cell, t_start: float, t_end: float, chunk: float = 1.0) -> Iterator[tuple]:
-    """
-    Yield the cell's events for stamps in [t_start, t_end), in time order.
-
-    The same stream as :meth:`SimulatedCell.run` (which always starts at 0), so a push can
-    be replayed from shortly before its onset instead of from the start of the run.
-    """
-    names = cell.dynamics.description.joint_names
-    start = t_start
-    while start < t_end:
-        stop = min(start + chunk, t_end)
-        s = cell.samples(start, stop)
-        stamps = np.concatenate((s.joint_stamps, s.wrench_stamps))
-        joint_count = s.joint_stamps.size
-        for i in np.argsort(stamps, kind='stable'):
-            if i < joint_count:
-                velocities = None if s.joint_velocities is None else s.joint_velocities[i]
-                yield ('joint_state', float(stamps[i]), names, s.joint_positions[i],
-                       velocities)
-            else:
-                j = i - joint_count
-                yield ('wrench', float(stamps[i]), s.wrenches[j], s.truth(j))
-        start = stop
 
 
 def cpu_model() -> str:

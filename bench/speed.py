@@ -40,7 +40,7 @@ def _events(robot: str, plan: dict):
     push = surface_push(dynamics, motion, link, segment, 0.5, direction, onset,
                         duration=plan['push'], wander_deg=5.0)
     cell = SimulatedCell(dynamics, motion, (push,), CellConfig())
-    return list(common.window_events(cell, 0.0, push.release)), push
+    return list(cell.run(push.release)), push
 
 
 def _timed_pass(robot: str, events, wrap: bool):

@@ -279,5 +279,6 @@ def test_skeleton_radius_is_validated(paper_params, radii, fragment):
 
 
 def test_skeleton_radius_defaults_to_zero(paper_params):
-    description = description_from_params(paper_params)
+    params = {k: v for k, v in paper_params.items() if k != 'skeleton.radius'}
+    description = description_from_params(params)
     np.testing.assert_array_equal(description.radii, np.zeros(4))

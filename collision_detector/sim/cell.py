@@ -359,9 +359,10 @@ class SimulatedCell:
                        wrench_stamps=wrench_stamps, wrenches=wrenches, q=q, dq=dq, ddq=ddq,
                        push_index=push_index, force=force, point=point, link=link)
 
-    def run(self, t_end: Optional[float] = None, chunk: float = 1.0) -> Iterator[tuple]:
+    def run(self, t_end: Optional[float] = None, chunk: float = 1.0,
+            t_start: float = 0.0) -> Iterator[tuple]:
         """
-        Yield the events of both streams in time order, from t = 0 to t_end (s).
+        Yield the events of both streams in time order, from t_start to t_end (s).
 
         Parameters
         ----------
@@ -369,6 +370,8 @@ class SimulatedCell:
             End time, s (exclusive); None runs forever.
         chunk : float
             Length of the intervals generated at once, s.
+        t_start : float
+            Start time, s (>= 0): a push can be replayed from shortly before its onset.
 
         Yields
         ------
@@ -378,7 +381,7 @@ class SimulatedCell:
 
         """
         names = self.dynamics.description.joint_names
-        start = 0.0
+        start = t_start
         while t_end is None or start < t_end:
             stop = start + chunk if t_end is None else min(start + chunk, t_end)
             s = self.samples(start, stop)
