@@ -42,7 +42,8 @@ class LocalizationConfig:
         s; compensation errors (q̈ estimates) stay correlated this long, so frames closer
         than this do not count as independent evidence.
     link_margin : float
-        m; how far from its skeleton a link's solution may lie and still count as on it.
+        m; how far from its surface (its skeleton, radius unknown) a link's solution may
+        lie and still count as on it.
     residual_tolerance : float
         Links whose RMS residual is within this factor of the best are ties, settled by
         the distance to the skeleton.
@@ -342,16 +343,30 @@ class LeastSquaresLocalizer:
         rms = self._rms(points)
         conditioning = np.sqrt(np.maximum(values[:, 0], 0.0) / np.maximum(values[:, 2], 1e-300))
 
-        tied = rms <= rms.min() * config.residual_tolerance + 0.1 * config.moment_noise
-        near = tied & (distances <= config.link_margin)
-        pool = np.flatnonzero(near if near.any() else tied)
-        link = int(pool[np.argmin(distances[pool])])
+        link = self._choose(rms, distances)
         point = points[link]
         return ContactEstimate(point=_to_sensor(poses[link], point), link_point=point,
                                force=force.copy(), link=link, residual=float(rms[link]),
                                conditioning=float(conditioning[link]),
                                well_conditioned=bool(determined[link]),
                                distance_to_link=float(distances[link]), frames=frames)
+
+    def _choose(self, rms: np.ndarray, distances: np.ndarray) -> int:
+        """
+        Pick the link: best fit, then the point nearest that link's surface.
+
+        Links whose fit is as good as the best are ties (links that did not move relative
+        to each other explain the frames equally, and a point on a joint's axis is still
+        in both links' frames). Among them the one whose point lies nearest its surface
+        wins: its distance to the skeleton nearest the link's radius (radius 0, unknown:
+        nearest the skeleton), preferring those within ``link_margin`` of it.
+        """
+        config = self.config
+        tied = rms <= rms.min() * config.residual_tolerance + 0.1 * config.moment_noise
+        off_surface = np.abs(distances - self._radii)
+        near = tied & (off_surface <= config.link_margin)
+        pool = np.flatnonzero(near if near.any() else tied)
+        return int(pool[np.argmin(off_surface[pool])])
 
     def _rms(self, points: np.ndarray) -> np.ndarray:
         """RMS over the frames of |M - P × F| for one point per link (links, 3), N m."""
