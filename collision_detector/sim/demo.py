@@ -30,7 +30,17 @@ from .trajectory import MotionCycle
 from ..dynamics import RobotDynamics
 from ..robot import description_from_params, load_params_file
 
-CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'paper_robot.yaml'
+
+def default_config() -> Path:
+    """Return ``config/paper_robot.yaml``: the source tree's, else the installed one."""
+    source = Path(__file__).resolve().parents[2] / 'config' / 'paper_robot.yaml'
+    if source.exists():
+        return source
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory('collision_detector')) / 'config' / \
+        'paper_robot.yaml'
+
 
 HEADER = ('push  link  dist   latency  |F| est/true    F err (seed)     '
           'P est (mm)               P true (mm)              P err (seed)   cond')
@@ -108,7 +118,7 @@ def run_live(config: Path, cycles: int, method: str) -> int:
             [sys.executable, '-m', 'collision_detector.sim.cell_node', '--ros-args',
              '-p', f'robot_file:={config}', '-p', f'cycles:={cycles}', '-p',
              'pushes:=table2'], env=env)
-        return watch(cell, cycles, _row, HEADER)
+        return watch(cell, config, cycles, _row, HEADER)
     finally:
         for process in (cell, detector):
             if process is not None and process.poll() is None:
@@ -131,12 +141,14 @@ def main(argv=None) -> int:
     parser.add_argument('--method', default='least_squares',
                         choices=('least_squares', 'projection'),
                         help='localization method')
-    parser.add_argument('--config', type=Path, default=CONFIG, help='robot params file')
+    parser.add_argument('--config', type=Path, default=None,
+                        help='robot params file (default: config/paper_robot.yaml)')
     args = parser.parse_args(argv)
     cycles = min(max(args.cycles, 1), 10)
+    config = args.config or default_config()
     if args.offline:
-        return run_offline(args.config, cycles, args.method)
-    return run_live(args.config, cycles, args.method)
+        return run_offline(config, cycles, args.method)
+    return run_live(config, cycles, args.method)
 
 
 if __name__ == '__main__':

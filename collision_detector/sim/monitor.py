@@ -119,7 +119,7 @@ class Monitor(Node):
             'true_point': self._true_point[key]}))
 
 
-def watch(cell_process, cycles: int, row, header: str) -> int:
+def watch(cell_process, config, cycles: int, row, header: str) -> int:
     """
     Spin a :class:`Monitor` until the cell process ends; print each push as it is scored.
 
@@ -127,6 +127,8 @@ def watch(cell_process, cycles: int, row, header: str) -> int:
     ----------
     cell_process : subprocess.Popen
         The running simulated cell (it exits after its cycles).
+    config : pathlib.Path
+        The robot's params file (the cell's and the detector's).
     cycles : int
         Cycles the cell plays (one push each).
     row : callable
@@ -141,9 +143,7 @@ def watch(cell_process, cycles: int, row, header: str) -> int:
 
     """
     from ..robot import description_from_params, load_params_file
-    from .demo import CONFIG
-
-    dynamics = RobotDynamics(description_from_params(load_params_file(CONFIG)))
+    dynamics = RobotDynamics(description_from_params(load_params_file(config)))
     pushes: tuple = table2_pushes(dynamics, MotionCycle())[:cycles]
     rclpy.init()
     monitor = Monitor()
