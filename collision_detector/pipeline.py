@@ -133,12 +133,13 @@ class Pipeline:
                                    radii=dynamics.description.radii)
         self.bias = np.array(config.bias, dtype=float)
         self.contact: Optional[ContactEstimate] = None
-        self._pending: deque = deque()
+        self._pending: deque = deque(maxlen=config.max_pending)
         self._settled_calm = True
         self._localizing = False
         self._last_stamp = -math.inf
         self._tare: Optional[list] = None
         self._estimated_version = -1
+        self._placed: tuple = (None, -1, None)
         self._thresholds = config.detection.thresholds
 
     def reconfigure(self, config: PipelineConfig):
@@ -236,6 +237,10 @@ class Pipeline:
         config = self.config
         wrench = np.asarray(wrench, dtype=float)
         fault = self._input_fault(stamp, wrench, frame_id)
+        if fault is None and self._time_jumped_back(stamp, self._last_stamp):
+            self.reset()  # simulated time looped (a bag replayed): start over
+        elif fault is None and stamp <= self._last_stamp:
+            fault = f'wrench stamp {stamp:.6f} s does not advance (last {self._last_stamp:.6f} s)'
         if fault is not None:
             return self._unknown(stamp, fault)
         if config.saturation is not None and (np.abs(wrench) >= config.saturation).any():
@@ -255,8 +260,6 @@ class Pipeline:
 
         was_active = self.detector.active
         self._pending.append((stamp, wrench))
-        if len(self._pending) > config.max_pending:
-            self._pending.popleft()
         self._settle()
         active = self.detector.update(stamp, exceeded, calm)
         onset = active and not was_active
@@ -269,6 +272,7 @@ class Pipeline:
                             else None, onset=onset, tare=tare)
 
     def _input_fault(self, stamp: float, wrench: np.ndarray, frame_id: str) -> Optional[str]:
+        """Say what makes a reading unusable in itself (frame, values, stamp), if anything."""
         expected = self.config.sensor_frame_id
         if expected and frame_id != expected:
             return f'wrench in frame {frame_id!r}, expected {expected!r}'
@@ -277,10 +281,6 @@ class Pipeline:
             return 'wrench is not finite'
         if not math.isfinite(stamp) or stamp <= 0.0:
             return f'wrench stamp {stamp} is not a valid time'
-        if self._time_jumped_back(stamp, self._last_stamp):
-            self.reset()
-        elif stamp <= self._last_stamp:
-            return f'wrench stamp {stamp:.6f} s does not advance (last {self._last_stamp:.6f} s)'
         return None
 
     def _unknown(self, stamp: float, fault: str) -> SampleResult:
@@ -322,12 +322,16 @@ class Pipeline:
         The localizer's latest frame is ``lookahead`` old; the point is fixed to its link,
         so on a moving link it is moved to where the link is now.
         """
-        contact = self.contact
-        poses = self.predictor.current_poses()
-        if contact is None or poses is None:
-            return contact
-        pose = poses[contact.link]
-        return replace(contact, point=pose[:3, :3] @ contact.link_point + pose[:3, 3])
+        contact, version = self.contact, self.predictor.joints.version
+        if self._placed[0] is not contact or self._placed[1] != version:
+            poses = self.predictor.current_poses()
+            placed = contact
+            if contact is not None and poses is not None:
+                pose = poses[contact.link]
+                placed = replace(contact, point=pose[:3, :3] @ contact.link_point + pose[:3, 3])
+            # Placed once per estimate and joint state, not once per wrench sample.
+            self._placed = (contact, version, placed)
+        return self._placed[2]
 
     def _judge(self, compensated: np.ndarray, thresholds: np.ndarray) -> Tuple[bool, bool]:
         """Return (some axis exceeds its threshold, every axis is inside the release band)."""
