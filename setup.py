@@ -29,7 +29,7 @@ setup(
     },
     entry_points={
         'console_scripts': [
-            'collision_detector_node = collision_detector.node:main',
+            'collision_detector_node = collision_detector.ros.node:main',
             'simulated_cell = collision_detector.sim.cell_node:main',
             'demo = collision_detector.sim.demo:main',
         ],

@@ -14,7 +14,7 @@ from dataclasses import replace
 import math
 import pickle
 
-from collision_detector.dynamics import RobotDynamics
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.pipeline import Pipeline
 from collision_detector.sim.cell import (CellConfig, SimulatedCell, TABLE2_DISTANCES,
                                          table2_pushes)

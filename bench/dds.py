@@ -4,7 +4,7 @@ The node over real DDS on localhost: drops, end-to-end latency and CPU share at 
 Each case runs three processes (``bench/dds_publisher.py``), all with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of this run's own:
 
-- the detector, ``python -m collision_detector.node --ros-args --params-file
+- the detector, ``python -m collision_detector.ros.node --ros-args --params-file
   config/paper_robot.yaml`` (``-p input.take_all:=false`` for rclpy's one message per
   wake-up), or the baseline relay (WrenchStamped in, the same out, ``rclpy.spin``);
 - the cell's driver: ``wrench`` at the case's rate and ``joint_states`` at 500 Hz, computed
@@ -122,7 +122,7 @@ def _case(kind: str, rate: int, take_all: bool, plan: dict, domain: int, work: P
     py = sys.executable
     if kind == 'node':
         command = [py] + (['-m', 'cProfile', '-o', str(profile)] if profile else []) + [
-            '-m', 'collision_detector.node', '--ros-args', '--params-file',
+            '-m', 'collision_detector.ros.node', '--ros-args', '--params-file',
             str(common.CONFIGS['paper'])] + ([] if take_all else [
                 '-p', 'input.take_all:=false'])
         stamped, count = NODE_TOPICS
@@ -398,7 +398,7 @@ def _markdown(results, grid, sustained, top, profile_result, stats, plan, settin
           f"{', '.join(f'{r / 1e3:g}' for r in headline['tried'])} kHz; goal 5 kHz).\n",
           f'{settings}; {seconds:.0f} s in all. Each case starts its own processes in a '
           'ROS domain of its own (`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`): the detector '
-          '(`python -m collision_detector.node --ros-args --params-file '
+          '(`python -m collision_detector.ros.node --ros-args --params-file '
           'config/paper_robot.yaml`, `-p input.take_all:=false` for "before"), the driver '
           "(`bench/dds_publisher.py publish`: the paper robot's motion cycle from "
           '`SimulatedCell`, no push, computed and turned into messages first, then '
@@ -494,7 +494,7 @@ def _profile_md(stats, result, rate) -> str:
     idle = totals.get('idle (waiting in the wait set)', 0.0)
     busy = sum(totals.values()) - idle
     md = [f'### Profile of the node at {rate / 1e3:g} kHz (take_all true, cProfile)\n',
-          f'`python -m cProfile -o … -m collision_detector.node …` for the whole case '
+          f'`python -m cProfile -o … -m collision_detector.ros.node …` for the whole case '
           f'(warm-up, pause, measurement; the node exits with status 0 on SIGINT and the '
           f'profile is written). Under the profiler the node dropped '
           f"{result['dropped']:.1f} % at {common.fmt(result['cpu'], 0)} % CPU (cProfile "

@@ -15,6 +15,7 @@ exceeded long enough, and ends when both have been calm long enough.
 
 from dataclasses import dataclass, field
 import math
+from typing import Tuple
 
 import numpy as np
 
@@ -35,7 +36,8 @@ class DetectionConfig:
     release_time : float
         s; every axis must stay below the release band this long to end it.
     release_ratio : float
-        Release band as a fraction of the thresholds, in (0, 1].
+        Release band as a fraction of the thresholds, in (0, 1]: half the threshold keeps
+        a fading push from chattering the flag while staying well above the sensor noise.
 
     """
 
@@ -51,9 +53,21 @@ class DetectionConfig:
         return np.concatenate((self.force_threshold, self.torque_threshold))
 
 
-def exceeds(wrench: np.ndarray, thresholds: np.ndarray) -> bool:
-    """Evaluate the seed's S: whether a (6,) wrench lies outside ±thresholds on any axis."""
-    return bool((np.abs(wrench) > thresholds).any())
+def judge(compensated: np.ndarray, thresholds: np.ndarray, release_ratio: float
+          ) -> Tuple[bool, bool]:
+    """
+    Judge one compensated wrench against per-axis thresholds.
+
+    Returns
+    -------
+    (bool, bool)
+        Whether some axis lies outside ±thresholds (the seed's S = 1), and whether every
+        axis lies inside the release band ±release_ratio × thresholds.
+
+    """
+    magnitude = np.abs(compensated)
+    return (bool((magnitude > thresholds).any()),
+            bool((magnitude < release_ratio * thresholds).all()))
 
 
 class _Stream:

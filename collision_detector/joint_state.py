@@ -67,8 +67,6 @@ class KinematicState:
         (n,) rad, rad/s, rad/s^2.
     ddq_uncertainty : numpy.ndarray
         (n,) bound on the error of ``ddq``, rad/s^2.
-    age : float
-        s; stamp minus the newest joint-state stamp used (positive: extrapolated).
 
     """
 
@@ -76,7 +74,6 @@ class KinematicState:
     dq: np.ndarray
     ddq: np.ndarray
     ddq_uncertainty: np.ndarray
-    age: float
 
 
 class _Series:
@@ -263,10 +260,6 @@ class JointStateBuffer:
         self._order_cache = (names, order)
         return order
 
-    def covers(self, stamp: float) -> bool:
-        """Whether joint states reach ``lookahead`` past ``stamp`` (centred estimate ready)."""
-        return self.latest_stamp >= stamp + self.config.lookahead
-
     def state_at(self, stamp: float, centred: bool = False):
         """
         Joint state at ``stamp``.
@@ -276,8 +269,8 @@ class JointStateBuffer:
         stamp : float
             s, in the joint states' clock.
         centred : bool
-            Fit q̈ over a window centred on the stamp (needs :meth:`covers`) instead of the
-            causal window ending at the newest sample.
+            Fit q̈ over a window centred on the stamp (joint states must reach
+            ``lookahead`` past it) instead of the causal window ending at the newest sample.
 
         Returns
         -------
@@ -313,7 +306,7 @@ class JointStateBuffer:
             uncertainty = uncertainty + self.config.max_jerk * abs(lag)
         q = self._interpolate(positions, stamp, ddq, positions_series=True)
         dq = self._interpolate(velocities, stamp, ddq, positions_series=False)
-        return KinematicState(q=q, dq=dq, ddq=ddq, ddq_uncertainty=uncertainty, age=age), None
+        return KinematicState(q=q, dq=dq, ddq=ddq, ddq_uncertainty=uncertainty), None
 
     def _fit(self, window: slice) -> Tuple[np.ndarray, np.ndarray]:
         """

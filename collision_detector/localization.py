@@ -23,6 +23,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from .model.geometry import skew
+
 
 @dataclass(frozen=True)
 class LocalizationConfig:
@@ -112,11 +114,12 @@ def _segments(polylines: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return polylines[..., :-1, :], polylines[..., 1:, :] - polylines[..., :-1, :]
 
 
-def _pick(candidates: np.ndarray, distances: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def _pick(candidates: np.ndarray, distances: np.ndarray
+          ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pick per polyline the candidate (..., k - 1, 3) of least distance (..., k - 1)."""
     best = distances.argmin(axis=-1)
     return (np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :],
-            np.take_along_axis(distances, best[..., None], axis=-1)[..., 0])
+            np.take_along_axis(distances, best[..., None], axis=-1)[..., 0], best)
 
 
 def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarray,
@@ -143,13 +146,9 @@ def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarra
 
     """
     starts, spans = _segments(polylines)
-    along = np.einsum('...si,...si->...s', points[..., None, :] - starts, spans)
-    length2 = np.einsum('...si,...si->...s', spans, spans)
-    u = np.clip(along / np.maximum(length2, 1e-18), 0.0, 1.0)
-    distance = np.linalg.norm(points[..., None, :] - (starts + u[..., None] * spans), axis=-1)
-    nearest = distance.argmin(axis=-1)[..., None, None]
-    start = np.take_along_axis(starts, nearest, axis=-2)[..., 0, :]
-    span = np.take_along_axis(spans, nearest, axis=-2)[..., 0, :]
+    _, _, nearest = _nearest_on_segments(polylines, points)
+    start = np.take_along_axis(starts, nearest[..., None, None], axis=-2)[..., 0, :]
+    span = np.take_along_axis(spans, nearest[..., None, None], axis=-2)[..., 0, :]
     norm = np.linalg.norm(span, axis=-1, keepdims=True)
     axis = np.where(norm > 1e-9, span / np.maximum(norm, 1e-9), 0.0)
 
@@ -165,6 +164,17 @@ def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarra
     return points + np.where(move, root, 0.0)[..., None] * upstream
 
 
+def _nearest_on_segments(polylines: np.ndarray, points: np.ndarray
+                         ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest point, its distance (m) and the index of the nearest segment, per polyline."""
+    starts, spans = _segments(polylines)
+    length2 = np.einsum('...i,...i->...', spans, spans)
+    along = np.einsum('...i,...i->...', points[..., None, :] - starts, spans)
+    u = np.clip(along / np.maximum(length2, 1e-18), 0.0, 1.0)
+    candidates = starts + u[..., None] * spans
+    return _pick(candidates, np.linalg.norm(points[..., None, :] - candidates, axis=-1))
+
+
 def nearest_on_polylines(polylines: np.ndarray, points: np.ndarray
                          ) -> Tuple[np.ndarray, np.ndarray]:
     """
@@ -173,13 +183,8 @@ def nearest_on_polylines(polylines: np.ndarray, points: np.ndarray
     Vectorized over the leading axes (one polyline per link): the localizer asks this of
     every link at every estimate.
     """
-    starts, spans = _segments(polylines)
-    length2 = np.einsum('...i,...i->...', spans, spans)
-    along = np.einsum('...i,...i->...', points[..., None, :] - starts, spans)
-    u = np.clip(along / np.maximum(length2, 1e-18), 0.0, 1.0)
-    candidates = starts + u[..., None] * spans
-    distances = np.linalg.norm(points[..., None, :] - candidates, axis=-1)
-    return _pick(candidates, distances)
+    nearest, distances, _ = _nearest_on_segments(polylines, points)
+    return nearest, distances
 
 
 def lines_nearest_polylines(origins: np.ndarray, directions: np.ndarray,
@@ -206,23 +211,8 @@ def lines_nearest_polylines(origins: np.ndarray, directions: np.ndarray,
     on_segment = starts + u[..., None] * spans
     along = np.einsum('...si,...i->...s', on_segment - origins[..., None, :], directions)
     on_line = origins[..., None, :] + along[..., None] * directions[..., None, :]
-    return _pick(on_line, np.linalg.norm(on_segment - on_line, axis=-1))
-
-
-def nearest_on_polyline(polyline: np.ndarray, point: np.ndarray) -> Tuple[np.ndarray, float]:
-    """Point of a polyline (k, 3) nearest ``point`` (3,), and its distance, m."""
-    nearest, distance = nearest_on_polylines(np.asarray(polyline, dtype=float),
-                                             np.asarray(point, dtype=float))
-    return nearest, float(distance)
-
-
-def line_nearest_polyline(origin: np.ndarray, direction: np.ndarray,
-                          polyline: np.ndarray) -> Tuple[np.ndarray, float]:
-    """Point of the line origin + s direction nearest a polyline, and the distance, m."""
-    on_line, distance = lines_nearest_polylines(
-        np.asarray(origin, dtype=float), np.asarray(direction, dtype=float),
-        np.asarray(polyline, dtype=float))
-    return on_line, float(distance)
+    nearest, distances, _ = _pick(on_line, np.linalg.norm(on_segment - on_line, axis=-1))
+    return nearest, distances
 
 
 def _stack(polylines: Sequence[np.ndarray]) -> np.ndarray:
@@ -298,12 +288,11 @@ class LeastSquaresLocalizer:
         transposed = rotations.transpose(0, 2, 1)
         # A_kᵀA_k = Rᵀ (|F|² I - F Fᵀ) R and A_kᵀb_k = Rᵀ (F × b_k), with b_k = M - t × F;
         # cross products as matrix products ([F]× v = F × v): np.cross costs far more here.
-        skew = np.array([[0.0, -force[2], force[1]], [force[2], 0.0, -force[0]],
-                         [-force[1], force[0], 0.0]])
+        cross = skew(force)
         gram = float(force @ force) * np.eye(3) - np.outer(force, force)
-        rhs = moment + translations @ skew.T
+        rhs = moment + translations @ cross.T
         self._normal += transposed @ (gram @ rotations)
-        self._rhs += (transposed @ (rhs @ skew.T)[:, :, None])[:, :, 0]
+        self._rhs += (transposed @ (rhs @ cross.T)[:, :, None])[:, :, 0]
         self._b2 += (rhs * rhs).sum(axis=1)
         self._frames += 1
         self._last = (force, moment, sensor_M_links)
@@ -385,10 +374,7 @@ class ProjectionLocalizer:
     contact on a moving link is assumed still during the collision.
     """
 
-    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig,
-                 radii: Optional[Sequence[float]] = None):
-        # ``radii`` is accepted for a common signature: the seed's method always claims a
-        # point, so it has no fallback to place on a surface.
+    def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig):
         self.skeletons = tuple(np.asarray(s, dtype=float) for s in skeletons)
         self.config = config
         self.reset()

@@ -19,19 +19,21 @@ Everything here is plain numpy and Pinocchio, so the same object replays recorde
 offline (tests, benchmarks) as fast as the machine allows.
 """
 
-from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import math
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from .detection import CollisionDetector, DetectionConfig
-from .dynamics import RobotDynamics
+from .detection import CollisionDetector, DetectionConfig, judge
 from .joint_state import JointStateConfig
 from .localization import (ContactEstimate, LeastSquaresLocalizer, LocalizationConfig,
                            ProjectionLocalizer)
+from .model.description import RigidBody
+from .model.dynamics import RobotDynamics
 from .prediction import LoadPredictor
+from .settled import SettledStage
+from .tare import Tare
 
 LOCALIZERS = {'least_squares': LeastSquaresLocalizer, 'projection': ProjectionLocalizer}
 
@@ -128,48 +130,52 @@ class Pipeline:
         self.config = config
         self.predictor = LoadPredictor(dynamics, config.joint_state)
         self.detector = CollisionDetector(config.detection)
-        localizer = LOCALIZERS[config.localization.method]
-        self.localizer = localizer(dynamics.skeletons, config.localization,
-                                   radii=dynamics.description.radii)
+        if config.localization.method == 'least_squares':
+            localizer = LeastSquaresLocalizer(dynamics.skeletons, config.localization,
+                                              radii=dynamics.description.radii)
+        else:
+            localizer = ProjectionLocalizer(dynamics.skeletons, config.localization)
+        self.settled = SettledStage(self.predictor, self.detector, localizer,
+                                    config.max_pending)
+        self.tare = Tare(config.tare_samples)
         self.bias = np.array(config.bias, dtype=float)
-        self.contact: Optional[ContactEstimate] = None
-        self._pending: deque = deque(maxlen=config.max_pending)
-        self._settled_calm = True
-        self._localizing = False
         self._last_stamp = -math.inf
-        self._tare: Optional[list] = None
-        self._estimated_version = -1
-        self._placed: tuple = (None, -1, None)
         self._thresholds = config.detection.thresholds
 
-    def reconfigure(self, config: PipelineConfig):
+    def reconfigure(self, config: PipelineConfig, bias_changed: bool = False):
         """
         Take new settings at run time; the model, buffers and collision state are kept.
 
-        A changed configured ``bias`` replaces the current one (a tare's included). The
-        localization method and the buffer capacity cannot change this way (they shape
-        the state): build a new pipeline for that.
+        Parameters
+        ----------
+        config : PipelineConfig
+            The new settings. The localization method and the buffer capacity cannot
+            change this way (they shape the state): build a new pipeline for that.
+        bias_changed : bool
+            The configured bias was set: it replaces the current one (a tare's included),
+            also when it equals the configured value (zeros undo a tare).
+
         """
         if config.localization.method != self.config.localization.method:
             raise ValueError('the localization method cannot change at run time')
-        capacity = self.config.joint_state.capacity
-        if not np.array_equal(config.bias, self.config.bias):
+        if bias_changed:
             self.bias = np.array(config.bias, dtype=float)
         self.config = config
         self._thresholds = config.detection.thresholds
         self.detector.config = config.detection
-        self.predictor.joints.config = replace(config.joint_state, capacity=capacity)
-        self.localizer.config = config.localization
+        self.predictor.reconfigure(config.joint_state)
+        self.settled.localizer.config = config.localization
+        self.tare.samples = config.tare_samples
+
+    def set_payload(self, payload: RigidBody):
+        """Carry ``payload`` (last link's frame) from the next joint state on."""
+        self.dynamics.set_payload(payload)
 
     def reset(self):
         """Forget all time-dependent state (time jumped back); keep the bias."""
         self.predictor.reset()
         self.detector.reset()
-        self.localizer.reset()
-        self.contact = None
-        self._pending.clear()
-        self._settled_calm = True
-        self._localizing = False
+        self.settled.reset()
         self._last_stamp = -math.inf
 
     @property
@@ -183,16 +189,16 @@ class Pipeline:
     def add_joint_state(self, stamp: float, names: Sequence[str], positions: Sequence[float],
                         velocities: Sequence[float] = ()) -> Optional[str]:
         """Store a joint state (s, names, rad, rad/s); returns what was wrong, if anything."""
-        joints = self.predictor.joints
+        predictor = self.predictor
         problem = None
         # Only a message that would be stored counts as time jumping back: a stray one
         # (unstamped, another driver's joints) is rejected without wiping the state.
         if (math.isfinite(stamp) and stamp > 0.0
-                and self._time_jumped_back(stamp, joints.latest_stamp)
-                and joints.check(names, positions) is None):
+                and self._time_jumped_back(stamp, predictor.latest_stamp)
+                and predictor.rejects(names, positions) is None):
             self.reset()
             problem = 'joint state time jumped back; buffers reset'
-        stored = self.predictor.add(stamp, names, positions, velocities)
+        stored = predictor.add(stamp, names, positions, velocities)
         return stored or problem
 
     def start_tare(self) -> Optional[str]:
@@ -208,17 +214,11 @@ class Pipeline:
         """
         if self.detector.active:
             return 'a collision is active'
-        if self._tare is not None:
-            return 'a tare is already in progress'
-        self._tare = []
-        return None
+        return self.tare.start()
 
     def cancel_tare(self, reason: str) -> Optional[Tuple[bool, str]]:
         """Abandon a tare in progress; returns its (failed) outcome, None if none ran."""
-        if self._tare is None:
-            return None
-        self._tare = None
-        return False, reason
+        return self.tare.cancel(reason)
 
     def process(self, stamp: float, wrench: np.ndarray, frame_id: str = '') -> SampleResult:
         """
@@ -246,8 +246,9 @@ class Pipeline:
         if config.saturation is not None and (np.abs(wrench) >= config.saturation).any():
             # The reading is clipped: the true load is unknown and at least this large.
             active = self.detector.update(stamp, True, False)
-            return SampleResult(stamp=stamp, collision=True, contact=self.contact if active
-                                else None, fault='sensor saturated', onset=False)
+            return SampleResult(stamp=stamp, collision=True,
+                                contact=self.settled.contact() if active else None,
+                                fault='sensor saturated', onset=False)
         predicted, widening = self.predictor.immediate(stamp)
         if predicted is None:
             # Not judged: its stamp does not move the clock (a stamp far ahead would make
@@ -256,20 +257,22 @@ class Pipeline:
         self._last_stamp = stamp
         compensated = wrench - predicted - self.bias
         thresholds = self._thresholds + widening
-        exceeded, calm = self._judge(compensated, thresholds)
+        release_ratio = config.detection.release_ratio
+        exceeded, calm = judge(compensated, thresholds, release_ratio)
 
         was_active = self.detector.active
-        self._pending.append((stamp, wrench))
-        self._settle()
+        self.settled.add(stamp, wrench)
+        self.settled.run(self.bias, self._thresholds, release_ratio)
         active = self.detector.update(stamp, exceeded, calm)
-        onset = active and not was_active
-        if not active and self._settled_calm:
-            self._localizing = False
-            self.contact = None
-        tare = self._tare_step(wrench - predicted, active)
+        if not active:
+            self.settled.end_contact()
+        tare = None
+        if self.tare.running:
+            tare = self._tare_step(wrench - predicted, active)
         return SampleResult(stamp=stamp, collision=active, compensated=compensated,
-                            thresholds=thresholds, contact=self._current_contact() if active
-                            else None, onset=onset, tare=tare)
+                            thresholds=thresholds,
+                            contact=self.settled.contact() if active else None,
+                            onset=active and not was_active, tare=tare)
 
     def _input_fault(self, stamp: float, wrench: np.ndarray, frame_id: str) -> Optional[str]:
         """Say what makes a reading unusable in itself (frame, values, stamp), if anything."""
@@ -285,69 +288,15 @@ class Pipeline:
 
     def _unknown(self, stamp: float, fault: str) -> SampleResult:
         """Judge a sample whose state is unknown: unsafe when fail-safe."""
-        return SampleResult(stamp=stamp, collision=self.config.fail_safe or self.detector.active,
-                            contact=self.contact if self.detector.active else None,
-                            fault=fault)
-
-    def _settle(self):
-        """Judge queued samples that settled predictions now cover; feed the localizer."""
-        predictor = self.predictor
-        added = False
-        while self._pending and self._pending[0][0] <= predictor.settled_until:
-            stamp, wrench = self._pending.popleft()
-            settled = predictor.settled(stamp)
-            if settled is None:
-                continue
-            load, widening, nearest = settled
-            compensated = wrench - load - self.bias
-            exceeded, self._settled_calm = self._judge(compensated, self._thresholds + widening)
-            self.detector.update_settled(stamp, exceeded, self._settled_calm)
-            if exceeded and not self._localizing:
-                # A contact begins: localize from its first settled frame on.
-                self.localizer.reset()
-                self._localizing = True
-            if self._localizing:
-                self.localizer.add(stamp, compensated, predictor.poses(nearest))
-                added = True
-        version = predictor.joints.version
-        if added and version != self._estimated_version:
-            # Once per joint state is often enough: the point moves with the joints.
-            self.contact = self.localizer.estimate()
-            self._estimated_version = version
-
-    def _current_contact(self) -> Optional[ContactEstimate]:
-        """
-        Return the estimate with its point placed at the newest joint state's pose.
-
-        The localizer's latest frame is ``lookahead`` old; the point is fixed to its link,
-        so on a moving link it is moved to where the link is now.
-        """
-        contact, version = self.contact, self.predictor.joints.version
-        if self._placed[0] is not contact or self._placed[1] != version:
-            poses = self.predictor.current_poses()
-            placed = contact
-            if contact is not None and poses is not None:
-                pose = poses[contact.link]
-                placed = replace(contact, point=pose[:3, :3] @ contact.link_point + pose[:3, 3])
-            # Placed once per estimate and joint state, not once per wrench sample.
-            self._placed = (contact, version, placed)
-        return self._placed[2]
-
-    def _judge(self, compensated: np.ndarray, thresholds: np.ndarray) -> Tuple[bool, bool]:
-        """Return (some axis exceeds its threshold, every axis is inside the release band)."""
-        magnitude = np.abs(compensated)
-        return (bool((magnitude > thresholds).any()),
-                bool((magnitude < self.config.detection.release_ratio * thresholds).all()))
+        active = self.detector.active
+        return SampleResult(stamp=stamp, collision=self.config.fail_safe or active,
+                            contact=self.settled.contact() if active else None, fault=fault)
 
     def _tare_step(self, offset: np.ndarray, active: bool) -> Optional[Tuple[bool, str]]:
-        if self._tare is None:
-            return None
         if active:
-            return self.cancel_tare('a collision started during the tare')
-        self._tare.append(offset)
-        if len(self._tare) < self.config.tare_samples:
+            return self.tare.cancel('a collision started during the tare')
+        finished = self.tare.add(offset)
+        if finished is None:
             return None
-        self.bias = np.mean(self._tare, axis=0)
-        self._tare = None
-        return True, 'bias set from {} samples: force [{:.3f} {:.3f} {:.3f}] N, ' \
-            'moment [{:.4f} {:.4f} {:.4f}] N m'.format(self.config.tare_samples, *self.bias)
+        outcome, self.bias = finished
+        return outcome

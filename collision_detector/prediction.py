@@ -18,13 +18,13 @@ Two predictions are kept, as :mod:`joint_state` explains:
 """
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from .dynamics import RobotDynamics
 from .joint_state import JointStateBuffer, JointStateConfig
+from .model.dynamics import RobotDynamics
 
 
 @dataclass
@@ -77,7 +77,7 @@ class LoadPredictor:
 
     def __init__(self, dynamics: RobotDynamics, config: JointStateConfig):
         self.dynamics = dynamics
-        self.joints = JointStateBuffer(dynamics.description.joint_names, config)
+        self._joints = JointStateBuffer(dynamics.description.joint_names, config)
         # Enough to judge wrenches that lag the joint states by up to the timeout.
         self._immediate: deque = deque(maxlen=max(8, config.capacity // 2))
         self._settled: deque = deque(maxlen=max(8, config.capacity // 4))
@@ -87,11 +87,29 @@ class LoadPredictor:
     @property
     def config(self) -> JointStateConfig:
         """Return the joint-state settings."""
-        return self.joints.config
+        return self._joints.config
+
+    def reconfigure(self, config: JointStateConfig):
+        """Take new joint-state settings at run time (the buffer's capacity is kept)."""
+        self._joints.config = replace(config, capacity=self._joints.config.capacity)
+
+    @property
+    def latest_stamp(self) -> float:
+        """Stamp of the newest joint state, s; -inf when there is none."""
+        return self._joints.latest_stamp
+
+    @property
+    def version(self) -> int:
+        """Changes whenever a joint state is stored or the buffer is reset."""
+        return self._joints.version
+
+    def rejects(self, names: Sequence[str], positions: Sequence[float]) -> Optional[str]:
+        """Say why a joint state with these names and positions would be refused, if so."""
+        return self._joints.check(names, positions)
 
     def reset(self):
         """Forget every joint state and prediction."""
-        self.joints.reset()
+        self._joints.reset()
         self._immediate.clear()
         self._settled.clear()
 
@@ -103,10 +121,10 @@ class LoadPredictor:
     def add(self, stamp: float, names: Sequence[str], positions: Sequence[float],
             velocities: Sequence[float] = ()) -> Optional[str]:
         """Store a joint state and predict at it; returns what was wrong, if anything."""
-        problem = self.joints.add(stamp, names, positions, velocities)
-        if self.joints.latest_stamp != stamp:
+        problem = self._joints.add(stamp, names, positions, velocities)
+        if self._joints.latest_stamp != stamp:
             return problem
-        state, _ = self.joints.state_at(stamp)
+        state, _ = self._joints.state_at(stamp)
         if state is None:
             return problem
         self._sensitivity = np.abs(self.dynamics.acceleration_map(state.q))
@@ -122,11 +140,11 @@ class LoadPredictor:
 
     def _settle_up_to(self, horizon: float):
         """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
-        stamps = self.joints.stamps
+        stamps = self._joints.stamps
         start = int(np.searchsorted(stamps, self.settled_until, side='right'))
         stop = int(np.searchsorted(stamps, horizon, side='right'))
         for stamp in stamps[start:stop]:
-            state, _ = self.joints.state_at(float(stamp), centred=True)
+            state, _ = self._joints.state_at(float(stamp), centred=True)
             if state is not None:
                 self._settled.append(self._predict(float(stamp), state))
 
@@ -141,10 +159,10 @@ class LoadPredictor:
 
         """
         if len(self._immediate) < 2:
-            if len(self.joints.stamps):
+            if len(self._joints.stamps):
                 return None, 'joint-state history warming up (q̈ not yet bounded)'
             return None, 'no joint states yet'
-        age = stamp - self.joints.latest_stamp
+        age = stamp - self._joints.latest_stamp
         if age > self.config.timeout:
             return None, f'joint states are {age * 1e3:.1f} ms older than the wrench'
         immediate = self._immediate

@@ -21,12 +21,12 @@ def repo_root():
 @pytest.fixture
 def paper_params():
     """Return the seed paper's 3-DOF robot (config/paper_robot.yaml) as a fresh flat dict."""
-    from collision_detector.robot import load_params_file
+    from collision_detector.model.validation import load_params_file
     return load_params_file(REPO_ROOT / 'config' / 'paper_robot.yaml')
 
 
 @pytest.fixture
 def six_dof_params():
     """Return the UR5e-like 6-DOF arm (config/six_dof_arm.yaml) as a fresh flat dict."""
-    from collision_detector.robot import load_params_file
+    from collision_detector.model.validation import load_params_file
     return load_params_file(REPO_ROOT / 'config' / 'six_dof_arm.yaml')

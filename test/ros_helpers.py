@@ -19,8 +19,14 @@ from sensor_msgs.msg import JointState
 
 
 def domain_id(offset: int) -> int:
-    """Return a domain id for one test module: ``offset`` (0-19) plus a per-run base."""
-    return 120 + (os.getpid() % 5) * 20 + offset
+    """
+    Return a domain id for one test module: ``offset`` (0-19) plus a per-run base.
+
+    The base is ``COLLISION_DETECTOR_TEST_DOMAIN_BASE`` when set (runs side by side on one
+    machine then pick bases 20 apart), else one of five derived from the process id.
+    """
+    base = os.environ.get('COLLISION_DETECTOR_TEST_DOMAIN_BASE')
+    return (int(base) if base else 120 + (os.getpid() % 5) * 20) + offset
 
 
 def isolate(domain: int) -> dict:

@@ -1,5 +1,5 @@
 """
-The CDR reader and writer of collision_detector.cdr against rclpy's own serialization.
+The CDR reader and writer of collision_detector.ros.cdr against rclpy's own serialization.
 
 The last test runs the node (test_node.py's harness) with malformed serialized input.
 
@@ -14,7 +14,7 @@ import struct
 import time
 
 from builtin_interfaces.msg import Time
-from collision_detector import cdr
+from collision_detector.ros import cdr
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from hypothesis import given

@@ -1,5 +1,5 @@
 """
-Physics tests of collision_detector.dynamics: the predicted sensor load and link frames.
+Physics tests of collision_detector.model.dynamics: the predicted sensor load and link frames.
 
 Three independent references: the numpy transcription of the seed's Newton-Euler equations
 (``seed_oracle``), static cases worked by hand from the D-H geometry, and finite
@@ -12,8 +12,8 @@ import subprocess
 import sys
 import textwrap
 
-from collision_detector.dynamics import RobotDynamics
-from collision_detector.robot import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
+from collision_detector.model.description import description_from_params
 import numpy as np
 import pytest
 import seed_oracle

@@ -8,7 +8,7 @@ lines, back-projection, midpoint, error factor ζ) transcribed here from the pap
 
 import math
 
-from collision_detector.dynamics import RobotDynamics
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.localization import LeastSquaresLocalizer
 from collision_detector.localization import line_nearest_polyline
 from collision_detector.localization import line_of_action
@@ -17,7 +17,7 @@ from collision_detector.localization import nearest_on_polyline
 from collision_detector.localization import projected_angle
 from collision_detector.localization import ProjectionLocalizer
 from collision_detector.localization import seed_projection
-from collision_detector.robot import description_from_params
+from collision_detector.model.description import description_from_params
 import numpy as np
 import pytest
 

@@ -14,9 +14,10 @@ import math
 from pathlib import Path
 import time
 
-from collision_detector.dynamics import RobotDynamics
-from collision_detector.node import CollisionDetectorNode
-from collision_detector.robot import description_from_params, load_params_file
+from collision_detector.model.dynamics import RobotDynamics
+from collision_detector.ros.node import CollisionDetectorNode
+from collision_detector.model.description import description_from_params
+from collision_detector.model.validation import load_params_file
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped

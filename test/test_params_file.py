@@ -2,7 +2,7 @@
 The node started with broken params files: one clear line naming the parameter, exit 1.
 
 Each case is the paper robot's file with one mistake; the node runs as a user runs it
-(``python -m collision_detector.node --ros-args --params-file ...``) in a subprocess on an
+(``python -m collision_detector.ros.node --ros-args --params-file ...``) in a subprocess on an
 isolated DDS domain.
 """
 
@@ -68,7 +68,7 @@ def _env():
 
 def _start(params_file):
     return subprocess.Popen(
-        [sys.executable, '-m', 'collision_detector.node', '--ros-args', '--params-file',
+        [sys.executable, '-m', 'collision_detector.ros.node', '--ros-args', '--params-file',
          str(params_file)],
         env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -128,7 +128,7 @@ def test_valid_params_file_starts_and_stops_on_sigint():
 
 def test_empty_optional_arrays_and_saturation_from_a_file(tmp_path):
     """An empty list in a file arrives untyped (NOT_SET): an optional array not given."""
-    from collision_detector.node import CollisionDetectorNode
+    from collision_detector.ros.node import CollisionDetectorNode
 
     document = yaml.safe_load(PAPER_ROBOT.read_text())
     tree = document['/**']['ros__parameters']

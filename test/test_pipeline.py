@@ -10,11 +10,11 @@ q, q̇, q̈ of an analytic trajectory; contacts add [F, P × F] at a known point
 import math
 
 from collision_detector.detection import DetectionConfig
-from collision_detector.dynamics import RobotDynamics
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.joint_state import JointStateConfig
 from collision_detector.pipeline import Pipeline
 from collision_detector.pipeline import PipelineConfig
-from collision_detector.robot import description_from_params
+from collision_detector.model.description import description_from_params
 import numpy as np
 import pytest
 

@@ -1,13 +1,13 @@
-"""Tests of collision_detector.robot: parameter validation and the robot description."""
+"""Tests of collision_detector.model.description: parameter validation and the robot description."""
 
 import math
 import warnings
 
-from collision_detector.robot import description_from_params
-from collision_detector.robot import load_params_file
-from collision_detector.robot import ParameterError
-from collision_detector.robot import PhysicsWarning
-from collision_detector.robot import rpy_matrix
+from collision_detector.model.description import description_from_params
+from collision_detector.model.validation import load_params_file
+from collision_detector.model.validation import ParameterError
+from collision_detector.model.validation import PhysicsWarning
+from collision_detector.model.geometry import rpy_matrix
 import numpy as np
 import pytest
 

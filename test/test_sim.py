@@ -4,9 +4,9 @@ from dataclasses import replace
 import os
 import time
 
-from collision_detector.dynamics import RobotDynamics
-from collision_detector.robot import description_from_params
-from collision_detector.robot import load_params_file
+from collision_detector.model.dynamics import RobotDynamics
+from collision_detector.model.description import description_from_params
+from collision_detector.model.validation import load_params_file
 from collision_detector.sim.cell import CellConfig
 from collision_detector.sim.cell import contact_distance
 from collision_detector.sim.cell import Push

@@ -152,7 +152,7 @@ def test_soak_memory_drops_and_false_events(tmp_path):
         detector = cell = None
         try:
             with open(detector_log, 'w') as log:
-                detector = _start(['collision_detector.node', '--ros-args', '--params-file',
+                detector = _start(['collision_detector.ros.node', '--ros-args', '--params-file',
                                    str(PAPER_ROBOT)], env, log)
             assert rh.wait_for(lambda: node.count_publishers(
                 '/collision_detector/collision') > 0, 30.0), _tail(detector_log)

@@ -22,7 +22,7 @@ from typing import Iterator, Optional, Tuple
 import numpy as np
 
 from .trajectory import MotionCycle
-from ..dynamics import RobotDynamics
+from ..model.dynamics import RobotDynamics
 
 SURFACE_RADIUS = 0.04
 

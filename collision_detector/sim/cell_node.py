@@ -47,9 +47,9 @@ from .cell import table2_pushes
 from .trajectory import MotionCycle
 from .trajectory import SEED_ACCELERATIONS
 from .trajectory import SEED_TARGETS
-from ..dynamics import RobotDynamics
-from ..robot import description_from_params
-from ..robot import load_params_file
+from ..model.dynamics import RobotDynamics
+from ..model.description import description_from_params
+from ..model.validation import load_params_file
 
 PUSH_SETS = ('table2', 'none')
 

@@ -2,7 +2,7 @@
 The demo: the detector node against the simulated robot cell, with the seed's Table 2.
 
 ``python -m collision_detector.sim.demo`` (what ``scripts/demo.sh`` runs) starts two
-processes, the detector (``collision_detector.node`` with ``config/paper_robot.yaml``) and
+processes, the detector (``collision_detector.ros.node`` with ``config/paper_robot.yaml``) and
 the simulated cell (``collision_detector.sim.cell_node``: the paper robot running the
 seed's motion cycle with sensor and encoder noise, pushed once per cycle by 100 N at the
 ten points of the benchmark), then watches the topics like any user would and prints, for
@@ -27,8 +27,9 @@ import numpy as np
 from .cell import CellConfig, SimulatedCell, table2_pushes
 from .evaluation import replay, SEED_FORCE_ERROR, SEED_POSITION_ERROR
 from .trajectory import MotionCycle
-from ..dynamics import RobotDynamics
-from ..robot import description_from_params, load_params_file
+from ..model.dynamics import RobotDynamics
+from ..model.description import description_from_params
+from ..model.validation import load_params_file
 
 
 def default_config() -> Path:
@@ -110,7 +111,7 @@ def run_live(config: Path, cycles: int, method: str) -> int:
     env.setdefault('ROS_DOMAIN_ID', str(60 + os.getpid() % 40))
     os.environ.update(env)
     detector = subprocess.Popen(
-        [sys.executable, '-m', 'collision_detector.node', '--ros-args', '--params-file',
+        [sys.executable, '-m', 'collision_detector.ros.node', '--ros-args', '--params-file',
          str(config), '-p', f'localization.method:={method}'], env=env)
     cell = None
     try:

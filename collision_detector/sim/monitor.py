@@ -21,7 +21,7 @@ from std_msgs.msg import Bool
 
 from .cell import Push, table2_pushes
 from .trajectory import MotionCycle
-from ..dynamics import RobotDynamics
+from ..model.dynamics import RobotDynamics
 
 SETTLE_TIME = 0.3
 
@@ -142,7 +142,8 @@ def watch(cell_process, config, cycles: int, row, header: str) -> int:
         0 when every push was detected and located and no false alarm was seen.
 
     """
-    from ..robot import description_from_params, load_params_file
+    from ..model.description import description_from_params
+from ..model.validation import load_params_file
     dynamics = RobotDynamics(description_from_params(load_params_file(config)))
     pushes: tuple = table2_pushes(dynamics, MotionCycle())[:cycles]
     rclpy.init()

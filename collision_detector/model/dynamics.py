@@ -12,33 +12,18 @@ from typing import Tuple
 import numpy as np
 import pinocchio as pin
 
-from .robot import RobotDescription
+from .description import RigidBody, RobotDescription
+from .geometry import rot_x, rot_z, skew
 
 
 def _se3(rotation: np.ndarray, translation) -> pin.SE3:
     return pin.SE3(np.asarray(rotation, dtype=float), np.asarray(translation, dtype=float))
 
 
-def _skew(vector) -> np.ndarray:
-    """Return the cross-product matrix of a vector (skew(a) b = a × b)."""
-    x, y, z = vector
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def _rot_x(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def _rot_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _dh_tail(a: float, alpha: float, d: float) -> pin.SE3:
     """Tz(d) Tx(a) Rx(alpha): the part of a standard D-H transform after the joint."""
     return _se3(np.eye(3), [0.0, 0.0, d]) * _se3(np.eye(3), [a, 0.0, 0.0]) \
-        * _se3(_rot_x(alpha), np.zeros(3))
+        * _se3(rot_x(alpha), np.zeros(3))
 
 
 def build_model(description: RobotDescription) -> Tuple[pin.Model, Tuple[pin.SE3, ...]]:
@@ -62,10 +47,10 @@ def build_model(description: RobotDescription) -> Tuple[pin.Model, Tuple[pin.SE3
     previous_tail = pin.SE3.Identity()
     joint_M_dh = []
     for i in range(dh.n):
-        offset = _rot_z(dh.theta_offset[i])
+        offset = rot_z(dh.theta_offset[i])
         if dh.convention == 'modified':
             # Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(offset) Tz(d_i); Rz(q_i) commutes with Tz(d_i).
-            placement = _se3(_rot_x(dh.alpha[i]), np.zeros(3)) \
+            placement = _se3(rot_x(dh.alpha[i]), np.zeros(3)) \
                 * _se3(np.eye(3), [dh.a[i], 0.0, 0.0]) * _se3(offset, [0.0, 0.0, dh.d[i]])
             tail = pin.SE3.Identity()
         else:
@@ -98,13 +83,33 @@ class RobotDynamics:
                              description.base_M_sensor[:3, 3])
         self.sensor_M_base = base_M_sensor.inverse()
         self._sensor_R_base = self.sensor_M_base.rotation.copy()
-        self._sensor_p_base_skew = _skew(self.sensor_M_base.translation)
+        self._sensor_p_base_skew = skew(self.sensor_M_base.translation)
         base = description.base
         weight = base.mass * np.asarray(description.gravity, dtype=float)
         # The base part's weight loads the sensor as a constant wrench about the origin of {0}.
         self._base_load = self.sensor_M_base.act(
             pin.Force(weight, np.cross(base.com, weight))).vector.copy()
+        # The links' own inertias, without a payload (in Pinocchio joint frames).
+        self.link_inertias = tuple(self.model.inertias[i].copy() for i in range(1, self.n + 1))
         self.skeletons = self._skeletons()
+        self.payload = description.payload
+        self.set_payload(description.payload)
+
+    def set_payload(self, payload: RigidBody):
+        """
+        Carry ``payload`` on the last link from the next prediction on (replaces the last).
+
+        Parameters
+        ----------
+        payload : RigidBody
+            Tool and workpiece in the last link's frame (its D-H frame): kg, m, kg m^2.
+
+        """
+        carried = self._joint_M_dh[-1].act(
+            pin.Inertia(payload.mass, np.asarray(payload.com, dtype=float),
+                        np.asarray(payload.inertia, dtype=float)))
+        self.model.inertias[self.n] = self.link_inertias[-1] + carried
+        self.payload = payload
 
     def sensor_wrench(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """
@@ -144,7 +149,7 @@ class RobotDynamics:
         # Ag maps ddq to the rate of momentum at the centre of mass, world axes; move the
         # angular part to the origin of {0}, then to the sensor; the sensor reads minus it.
         linear = centroidal[:3]
-        angular = centroidal[3:] + _skew(self.data.com[0]) @ linear
+        angular = centroidal[3:] + skew(self.data.com[0]) @ linear
         force = self._sensor_R_base @ linear
         moment = self._sensor_R_base @ angular + self._sensor_p_base_skew @ force
         return -np.vstack((force, moment))
@@ -176,7 +181,7 @@ class RobotDynamics:
         description = self.description
         skeletons = [np.array([np.zeros(3), description.base.com, placements[1].translation])]
         for i in range(1, self.n + 1):
-            com = self.model.inertias[i].lever
+            com = self.link_inertias[i - 1].lever
             if i < self.n:
                 end = placements[i + 1].translation
             else:

@@ -1,0 +1,254 @@
+"""
+The parameters: names, types, defaults and meanings, and their reading into the core's settings.
+
+This is the only module that knows the parameter names beyond the robot description's own
+(:mod:`collision_detector.model.description`). It knows no ROS: the node declares
+:data:`SPECS` with ROS descriptors (:mod:`collision_detector.ros.parameters`), and the
+offline tools read the same params file through :func:`read_pipeline_config` and
+:func:`read_description`, so a file the node would refuse is refused by them too.
+
+Internal knobs of the core (fit windows, release band, localization tolerances) are not
+parameters: they are the defaults of the core's config dataclasses, each explained there.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+import numpy as np
+
+from .detection import DetectionConfig
+from .joint_state import JointStateConfig
+from .localization import LocalizationConfig
+from .model.description import description_from_params, payload_from_params
+from .model.description import RigidBody, RobotDescription
+from .model.description import STANDARD_GRAVITY
+from .model.validation import given, ParameterError, read_bool, read_int, read_number
+from .model.validation import load_params_file, read_string, read_vector
+from .pipeline import LOCALIZERS, PipelineConfig
+
+# Value types of the parameters (the ROS layer maps them to its own).
+BOOL, INTEGER, DOUBLE, STRING = 'bool', 'integer', 'double', 'string'
+DOUBLE_ARRAY, STRING_ARRAY = 'double[]', 'string[]'
+
+
+@dataclass(frozen=True)
+class Spec:
+    """
+    One parameter.
+
+    Attributes
+    ----------
+    name : str
+        Its params-file name.
+    value_type : str
+        One of :data:`BOOL`, :data:`INTEGER`, :data:`DOUBLE`, :data:`STRING`,
+        :data:`DOUBLE_ARRAY`, :data:`STRING_ARRAY`.
+    default : object
+        Its default value; None when it has none (not given until set).
+    description : str
+        What it means, with its unit.
+    read_only : bool
+        Fixed once the node runs (the robot model and what is built from it, and the
+        safety settings no participant of the graph may weaken).
+    at_least, at_most : float or None
+        Range of a scalar, published in the ROS descriptor (validation does the rest).
+
+    """
+
+    name: str
+    value_type: str
+    default: Any
+    description: str
+    read_only: bool = False
+    at_least: Optional[float] = None
+    at_most: Optional[float] = None
+
+
+_INF = math.inf
+_DETECTION, _JOINT_STATE, _PIPELINE = DetectionConfig(), JointStateConfig(), PipelineConfig()
+SPECS: Tuple[Spec, ...] = (
+    # The robot model (read-only: the dynamic model is built from it once).
+    Spec('joint_names', STRING_ARRAY, None, 'the n moving joints, base to tip', True),
+    Spec('dh.convention', STRING, 'modified',
+         "D-H convention: 'modified' (Craig) or 'standard'", True),
+    Spec('dh.a', DOUBLE_ARRAY, None, 'D-H link lengths a, m (n values)', True),
+    Spec('dh.alpha', DOUBLE_ARRAY, None, 'D-H link twists alpha, rad (n values)', True),
+    Spec('dh.d', DOUBLE_ARRAY, None, 'D-H link offsets d, m (n values)', True),
+    Spec('dh.theta_offset', DOUBLE_ARRAY, None,
+         'D-H joint-angle offsets, rad (n values; theta_i = offset_i + q_i); default zeros',
+         True),
+    Spec('links.mass', DOUBLE_ARRAY, None, 'mass of each moving link, kg (n values)', True),
+    Spec('links.com', DOUBLE_ARRAY, None,
+         'centre of mass of each link in its D-H frame, m (3n values: x, y, z per link)', True),
+    Spec('links.inertia', DOUBLE_ARRAY, None,
+         'inertia about each centre of mass, link-frame axes, kg m^2 (6n values: ixx, ixy, '
+         'ixz, iyy, iyz, izz per link)', True),
+    Spec('base.mass', DOUBLE, None,
+         'mass of the part between the sensor and joint 1, kg; default 0.0', True),
+    Spec('base.com', DOUBLE_ARRAY, None,
+         'centre of mass of the base part in frame {0}, m (3 values); default zeros', True),
+    Spec('gravity', DOUBLE_ARRAY, [0.0, 0.0, -STANDARD_GRAVITY],
+         'gravity in frame {0}, m/s^2', True),
+    Spec('sensor.position', DOUBLE_ARRAY, [0.0, 0.0, 0.0],
+         'sensor frame origin in frame {0}, m', True),
+    Spec('sensor.rpy', DOUBLE_ARRAY, [0.0, 0.0, 0.0],
+         'sensor frame orientation in frame {0}: roll, pitch, yaw about fixed x, y, z, rad',
+         True),
+    Spec('skeleton.tip', DOUBLE_ARRAY, None,
+         'far end of the last link in its D-H frame, m (3 values); closes the kinematic '
+         'skeleton used by the localization; not given: twice the last link centre of mass',
+         True),
+    Spec('skeleton.radius', DOUBLE_ARRAY, None,
+         'approximate radius of the base part and of each link around its skeleton, m '
+         '(n + 1 values, base first); places a contact the frames leave undetermined on the '
+         'surface where the line of action enters it; not given: zeros (the point of the '
+         'line nearest the skeleton)', True),
+    Spec('localization.method', STRING, 'least_squares',
+         "contact-point method: 'least_squares' or 'projection' (the seed's)", True),
+    # The payload (changeable at run time).
+    Spec('payload.mass', DOUBLE, 0.0,
+         'tool and workpiece carried by the last moving link, kg', at_least=0.0, at_most=_INF),
+    Spec('payload.com', DOUBLE_ARRAY, [0.0, 0.0, 0.0],
+         "the payload's centre of mass in the last link's frame, m (3 values)"),
+    Spec('payload.inertia', DOUBLE_ARRAY, [0.0] * 6,
+         "the payload's inertia about its centre of mass, that frame's axes, kg m^2 "
+         '(ixx, ixy, ixz, iyy, iyz, izz; zeros: a point mass)'),
+    # The sensor input.
+    Spec('sensor.frame_id', STRING, '',
+         "the sensor frame's name; empty: take the input's header.frame_id; when set, a "
+         'wrench in another frame is refused (a fault)'),
+    Spec('sensor.bias', DOUBLE_ARRAY, None,
+         'sensor bias subtracted from every reading, N and N m (6 values); not given: '
+         'zeros. ~/tare replaces it; setting it replaces a tare. For a sensor whose '
+         'unloaded offset exceeds the thresholds (a tare is refused during a collision), '
+         'read ~/compensated_wrench with nothing touching the robot and set it here'),
+    Spec('sensor.saturation', DOUBLE_ARRAY, None,
+         'sensor range per axis, N and N m (6 values: fx, fy, fz, mx, my, mz); a reading at '
+         'or beyond it is a collision; not given: no saturation check'),
+    # Detection.
+    Spec('detection.force_threshold', DOUBLE_ARRAY, _DETECTION.force_threshold.tolist(),
+         'collision threshold on each compensated force axis, N (3 values, > 0)'),
+    Spec('detection.torque_threshold', DOUBLE_ARRAY, _DETECTION.torque_threshold.tolist(),
+         'collision threshold on each compensated moment axis, N m (3 values, > 0)'),
+    Spec('detection.debounce_time', DOUBLE, _DETECTION.debounce_time,
+         'an exceedance must last this long to start a collision, s', at_least=0.0,
+         at_most=_INF),
+    Spec('detection.release_time', DOUBLE, _DETECTION.release_time,
+         'every axis must stay within the release band this long to end a collision, s',
+         at_least=0.0, at_most=_INF),
+    # Joint states.
+    Spec('joint_state_timeout', DOUBLE, _JOINT_STATE.timeout,
+         'joint states older than this, relative to the wrench stamp, cannot be used, s',
+         at_least=0.0, at_most=_INF),
+    Spec('joint_state_max_jerk', DOUBLE, _JOINT_STATE.max_jerk,
+         "bound on the robot's joint jerk |d(q̈)/dt|, rad/s^3 (its controller's limit): "
+         'bounds the error of the causal acceleration estimate (widens the immediate '
+         'thresholds)', at_least=0.0, at_most=_INF),
+    Spec('fail_safe', BOOL, _PIPELINE.fail_safe,
+         'report a collision while the robot state is unknown (no, stale or invalid joint '
+         'states)'),
+    # The node's service and status.
+    Spec('tare.samples', INTEGER, _PIPELINE.tare_samples, 'wrench samples averaged by ~/tare',
+         at_least=1, at_most=1_000_000),
+    Spec('tare.timeout', DOUBLE, 5.0,
+         'a tare fails when it has not completed within this time, s',
+         at_least=0.0, at_most=_INF),
+    Spec('diagnostics.period', DOUBLE, 1.0, 'period of the /diagnostics status, s', True,
+         at_least=0.0, at_most=_INF),
+)
+SPEC_BY_NAME: Dict[str, Spec] = {spec.name: spec for spec in SPECS}
+REQUIRED = ('joint_names', 'dh.a', 'dh.alpha', 'dh.d', 'links.mass', 'links.com',
+            'links.inertia')
+PAYLOAD = ('payload.mass', 'payload.com', 'payload.inertia')
+# What the robot description is read from.
+MODEL = ('joint_names', 'dh.convention', 'dh.a', 'dh.alpha', 'dh.d', 'dh.theta_offset',
+         'links.mass', 'links.com', 'links.inertia', 'base.mass', 'base.com', 'gravity',
+         'sensor.position', 'sensor.rpy', 'skeleton.tip', 'skeleton.radius') + PAYLOAD
+
+
+def with_defaults(params: Mapping[str, Any]) -> Dict[str, Any]:
+    """Return ``params`` for every spec, the spec's default where absent or not given."""
+    return {spec.name: params[spec.name] if given(params, spec.name) else spec.default
+            for spec in SPECS}
+
+
+def read_description(params: Mapping[str, Any]) -> RobotDescription:
+    """
+    Read and validate the robot model parameters (payload included).
+
+    Raises
+    ------
+    ParameterError
+        Naming the first missing or invalid parameter.
+
+    """
+    for name in REQUIRED:
+        if not given(params, name):
+            raise ParameterError(name, 'is missing (or an empty list)')
+    return description_from_params({name: params[name] for name in MODEL
+                                    if given(params, name)})
+
+
+def read_pipeline_config(params: Mapping[str, Any]) -> PipelineConfig:
+    """
+    Read and validate the pipeline's settings.
+
+    Parameters
+    ----------
+    params : mapping
+        Parameter name to value (absent or None: the default).
+
+    Raises
+    ------
+    ParameterError
+        Naming the first invalid parameter.
+
+    """
+    current = with_defaults(params)
+    detection = DetectionConfig(
+        force_threshold=read_vector(current, 'detection.force_threshold', 3, positive=True),
+        torque_threshold=read_vector(current, 'detection.torque_threshold', 3, positive=True),
+        debounce_time=read_number(current, 'detection.debounce_time', non_negative=True),
+        release_time=read_number(current, 'detection.release_time', non_negative=True))
+    joint_state = JointStateConfig(
+        timeout=read_number(current, 'joint_state_timeout', positive=True),
+        max_jerk=read_number(current, 'joint_state_max_jerk', non_negative=True))
+    saturation = None
+    if given(current, 'sensor.saturation'):
+        saturation = read_vector(current, 'sensor.saturation', 6, positive=True)
+    return PipelineConfig(
+        detection=detection, joint_state=joint_state,
+        localization=LocalizationConfig(
+            method=read_string(current, 'localization.method', choices=LOCALIZERS)),
+        fail_safe=read_bool(current, 'fail_safe'),
+        sensor_frame_id=read_string(current, 'sensor.frame_id'),
+        saturation=saturation,
+        bias=read_vector(current, 'sensor.bias', 6, default=np.zeros(6)),
+        tare_samples=read_int(current, 'tare.samples', at_least=1))
+
+
+def read_params_file(path) -> Dict[str, Any]:
+    """
+    Read a node params file and check it as the node would.
+
+    Returns
+    -------
+    dict
+        The flat parameters (unknown names kept: the node ignores them with a warning).
+
+    Raises
+    ------
+    ParameterError
+        The file is unreadable, or names the first invalid parameter.
+
+    """
+    params = load_params_file(path)
+    read_description(params)
+    read_pipeline_config(params)
+    return params
+
+
+def read_payload(params: Mapping[str, Any]) -> RigidBody:
+    """Read and validate ``payload.*`` (see :func:`~.model.description.payload_from_params`)."""
+    return payload_from_params(with_defaults(params))

@@ -1,0 +1,299 @@
+"""
+The collision detector's ROS 2 node: messages, parameters and services to and from the core.
+
+All the numbers live in :class:`~collision_detector.pipeline.Pipeline`; this node turns
+``WrenchStamped`` and ``JointState`` messages into its calls and its results into messages:
+one ``~/collision`` Bool per wrench sample, the compensated wrench, the contact point and
+an RViz arrow (:mod:`.marker`) while a collision is active, ``/diagnostics``
+(:mod:`.diagnostics`) every ``diagnostics.period`` and the ``~/tare`` service
+(:mod:`.tare_service`).
+
+The per-sample traffic skips rclpy's Python message objects: both inputs are taken serialized
+and parsed by :mod:`.cdr`, and ``~/collision`` and ``~/compensated_wrench`` are published as
+bytes serialized there (the rare outputs, contact point, marker and diagnostics, are
+ordinary messages).
+"""
+
+import math
+import signal
+import sys
+import threading
+from typing import Optional
+import warnings
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from visualization_msgs.msg import Marker
+
+from . import cdr
+from . import parameters
+from .diagnostics import Diagnostics
+from .marker import ContactMarker
+from .rclpy_private import take
+from .tare_service import TareService
+from .. import config
+from ..model.dynamics import RobotDynamics
+from ..model.validation import load_params_file, ParameterError, PhysicsWarning
+from ..pipeline import Pipeline
+
+# Inputs: sensor-data QoS, deep enough to ride out a short stall at 1-5 kHz.
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+LOG_THROTTLE = 5.0
+
+
+class CollisionDetectorNode(Node):
+    """
+    Collision detection with a base force/torque sensor.
+
+    Parameters
+    ----------
+    node_name : str
+        Default ``collision_detector``.
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``namespace``,
+        ``parameter_overrides``).
+
+    Raises
+    ------
+    ParameterError
+        A parameter is missing or invalid; the node must not be used.
+
+    """
+
+    def __init__(self, node_name: str = 'collision_detector', **kwargs):
+        super().__init__(node_name, **kwargs)
+        parameters.declare(self)
+        current = parameters.values(self)
+        with warnings.catch_warnings(record=True) as doubts:
+            warnings.simplefilter('always', PhysicsWarning)
+            description = config.read_description(current)
+        for doubt in doubts:
+            self.get_logger().warning(str(doubt.message))
+        self._config = config.read_pipeline_config(current)
+        self._settings = parameters.read_node_settings(current)
+        self.pipeline = Pipeline(RobotDynamics(description), self._config)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._compensated_pub = self.create_publisher(
+            WrenchStamped, '~/compensated_wrench', EVENT_QOS)
+        self._collision_pub = self.create_publisher(Bool, '~/collision', EVENT_QOS)
+        self._point_pub = self.create_publisher(PointStamped, '~/contact_point', EVENT_QOS)
+        self._marker_pub = self.create_publisher(Marker, '~/contact_marker', EVENT_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # raw: the callbacks and take() get the serialized bytes, parsed by cdr.
+        self._wrench_sub = self.create_subscription(WrenchStamped, 'wrench', self._on_wrench,
+                                                    SENSOR_QOS, raw=True)
+        self._joint_sub = self.create_subscription(JointState, 'joint_states',
+                                                   self._on_joint_state, SENSOR_QOS, raw=True)
+        self._tare = TareService(self, self.pipeline, lambda: self._settings.tare_timeout)
+        self.create_timer(self._settings.diagnostics_period, self._publish_diagnostics)
+
+        self._point_msg = PointStamped()  # reused: publish serializes at once
+        self._marker = ContactMarker()
+        self._diagnostics = Diagnostics()
+        self._active = False
+        self.get_logger().info(
+            f'robot with {description.n} joints ({", ".join(description.joint_names)}), '
+            f'{description.total_mass:.3f} kg on the sensor; localization '
+            f'{self._config.localization.method}; fail_safe {self._config.fail_safe}')
+
+    # -- parameters ---------------------------------------------------------------------
+
+    def _validate_parameters(self, changed):
+        return parameters.validate_change(parameters.values(self), changed)
+
+    def _apply_parameters(self, changed):
+        current = parameters.values(self)
+        names = {parameter.name for parameter in changed}
+        self._config = config.read_pipeline_config(current)
+        self._settings = parameters.read_node_settings(current)
+        self.pipeline.reconfigure(self._config, bias_changed='sensor.bias' in names)
+        if names & set(config.PAYLOAD):
+            self.pipeline.set_payload(config.read_payload(current))
+        self.get_logger().info('parameters set: ' + ', '.join(
+            f'{parameter.name}={parameter.value}' for parameter in changed))
+
+    # -- inputs -------------------------------------------------------------------------
+
+    def _on_joint_state(self, msg: bytes):
+        self._handle_joint_state(msg)
+        self._drain()
+
+    def _on_wrench(self, msg: bytes):
+        # Joint states that arrived meanwhile come first: the wrench is judged with them.
+        self._drain_joint_states()
+        self._handle_wrench(msg)
+        self._drain()
+
+    def _drain(self):
+        """
+        Handle every message already queued, joint states first.
+
+        rclpy's executor costs more per wake-up than the core costs per sample; taking a
+        burst of queued samples in one wake-up is what lets the node keep up at kHz rates.
+        """
+        while True:
+            self._drain_joint_states()
+            msg = take(self._wrench_sub)
+            if msg is None:
+                return
+            self._handle_wrench(msg)
+
+    def _drain_joint_states(self):
+        msg = take(self._joint_sub)
+        while msg is not None:
+            self._handle_joint_state(msg)
+            msg = take(self._joint_sub)
+
+    def _handle_joint_state(self, data: bytes):
+        try:
+            sec, nanosec, _, names, position, velocity = cdr.parse_joint_state(data)
+        except ValueError as error:
+            problem = f'malformed joint state message ignored: {error}'
+        else:
+            problem = self.pipeline.add_joint_state(sec + nanosec * 1e-9, names, position,
+                                                    velocity)
+        self._diagnostics.joint_state(problem)
+        if problem is not None:
+            self.get_logger().warning(problem, throttle_duration_sec=LOG_THROTTLE)
+
+    def _handle_wrench(self, data: bytes):
+        try:
+            sec, nanosec, frame_id, wrench = cdr.parse_wrench_stamped(data)
+        except ValueError as error:
+            self._handle_malformed_wrench(error)
+            return
+        stamp = sec + nanosec * 1e-9
+        result = self.pipeline.process(stamp, np.array(wrench), frame_id)
+        frame = self._config.sensor_frame_id or frame_id
+
+        self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        if result.compensated is not None:
+            self._compensated_pub.publish(cdr.serialize_wrench_stamped(
+                sec, nanosec, frame, result.compensated.tolist()))
+        active = self.pipeline.collision
+        if active != self._active:
+            self._active = active
+            self._on_collision_edge(active, stamp, sec, nanosec, frame)
+        if result.contact is not None:
+            self._publish_contact(result.contact, stamp, sec, nanosec, frame)
+        if result.tare is not None:
+            self._tare.finish(result.tare)
+        self._diagnostics.wrench(stamp, frame_id, result.fault)
+        if result.fault is not None:
+            self.get_logger().warning(f'wrench sample at {stamp:.6f} s: {result.fault}',
+                                      throttle_duration_sec=LOG_THROTTLE)
+
+    def _handle_malformed_wrench(self, error: ValueError):
+        """
+        Judge a wrench message that cannot be parsed as a sample whose reading is unknown.
+
+        The pipeline judges a non-finite reading without touching its state (fail-safe:
+        a collision); the message has no usable stamp or frame, so no contact is published
+        for it and the stamp history the stop check uses is left alone.
+        """
+        result = self.pipeline.process(math.nan, np.full(6, np.nan), self._config.sensor_frame_id)
+        self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        fault = f'malformed wrench message: {error}'
+        self._diagnostics.wrench(None, '', fault)
+        self.get_logger().warning(fault, throttle_duration_sec=LOG_THROTTLE)
+
+    # -- outputs ------------------------------------------------------------------------
+
+    def _on_collision_edge(self, active: bool, stamp: float, sec: int, nanosec: int,
+                           frame: str):
+        if active:
+            self._diagnostics.collisions += 1
+            self.get_logger().info(f'collision at {stamp:.6f} s')
+            return
+        self.get_logger().info(f'collision ended at {stamp:.6f} s')
+        self._marker_pub.publish(self._marker.delete(sec, nanosec, frame))
+
+    def _publish_contact(self, contact, stamp: float, sec: int, nanosec: int, frame: str):
+        self._diagnostics.contact(contact)
+        point = self._point_msg
+        point.header.stamp.sec, point.header.stamp.nanosec = sec, nanosec
+        point.header.frame_id = frame
+        point.point.x, point.point.y, point.point.z = contact.point.tolist()
+        self._point_pub.publish(point)
+        marker = self._marker.update(contact, stamp, sec, nanosec, frame)
+        if marker is not None:
+            self._marker_pub.publish(marker)
+
+    def _publish_diagnostics(self):
+        array = self._diagnostics.report(self._active, self.pipeline.bias,
+                                         self._config.sensor_frame_id)
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+
+def _mixed_list(argv) -> Optional[ParameterError]:
+    """Find a list mixing integers and floats in the params files (rcl names no parameter)."""
+    paths = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == '--params-file']
+    for path in paths:
+        try:
+            flat = load_params_file(path)
+        except Exception:  # the file is unreadable: rcl's message says so
+            continue
+        for name, value in flat.items():
+            if isinstance(value, list) and len({type(v) for v in value}) > 1:
+                return ParameterError(name, f'mixes types in {value!r} (write 1.0, not 1)')
+    return None
+
+
+def main(args=None) -> int:
+    """Run the node until SIGINT or SIGTERM; return the exit status (1: bad parameters)."""
+    argv = sys.argv if args is None else args
+    try:
+        # Signals set an event instead of raising KeyboardInterrupt inside rclpy's C calls.
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as error:  # rclpy's RCLError: unparsable arguments or params file
+        mixed = _mixed_list(argv)
+        detail = f'invalid {mixed}' if mixed else 'invalid arguments or parameter file: ' + \
+            ' '.join(str(error).split())
+        print(f'collision_detector: {detail}', file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        node = CollisionDetectorNode()
+    except ParameterError as error:
+        print(f'collision_detector: invalid {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

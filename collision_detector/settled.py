@@ -1,0 +1,114 @@
+"""
+The settled stage: each sample judged again once the centred q̈ estimate covers it.
+
+The immediate check judges a sample at once, with thresholds widened by the causal q̈
+estimate's error bound. Samples wait here until joint states reach past them, are judged
+again with the centred estimate at the nominal thresholds (a small contact is thus caught a
+little later instead of never), and feed the localizer: it sees only settled samples.
+"""
+
+from collections import deque
+from dataclasses import replace
+from typing import Optional
+
+import numpy as np
+
+from .detection import CollisionDetector, judge
+from .localization import ContactEstimate
+from .prediction import LoadPredictor
+
+
+class SettledStage:
+    """
+    Samples waiting for the centred estimate, their judgement and the contact estimate.
+
+    Parameters
+    ----------
+    predictor : LoadPredictor
+        Gives the settled load at a stamp.
+    detector : CollisionDetector
+        Takes the settled stream's decisions.
+    localizer : LeastSquaresLocalizer or ProjectionLocalizer
+        Fed the settled compensated wrenches while a contact lasts.
+    max_pending : int
+        Samples waiting at most (bounded memory).
+
+    """
+
+    def __init__(self, predictor: LoadPredictor, detector: CollisionDetector, localizer,
+                 max_pending: int):
+        self._predictor = predictor
+        self._detector = detector
+        self.localizer = localizer
+        self._pending: deque = deque(maxlen=max_pending)
+        self.reset()
+
+    def reset(self):
+        """Forget waiting samples, the contact and its estimate."""
+        self._pending.clear()
+        self.localizer.reset()
+        self.calm = True
+        self._localizing = False
+        self._estimate: Optional[ContactEstimate] = None
+        self._estimated_version = -1
+        self._placed: tuple = (None, -1, None)
+
+    def add(self, stamp: float, wrench: np.ndarray):
+        """Queue a sample (s; (6,) measured N, N m) for its settled judgement."""
+        self._pending.append((stamp, wrench))
+
+    def run(self, bias: np.ndarray, thresholds: np.ndarray, release_ratio: float):
+        """Judge the queued samples the settled predictions now cover; feed the localizer."""
+        predictor, pending = self._predictor, self._pending
+        added = False
+        while pending and pending[0][0] <= predictor.settled_until:
+            stamp, wrench = pending.popleft()
+            settled = predictor.settled(stamp)
+            if settled is None:
+                continue
+            load, widening, nearest = settled
+            compensated = wrench - load - bias
+            exceeded, self.calm = judge(compensated, thresholds + widening, release_ratio)
+            self._detector.update_settled(stamp, exceeded, self.calm)
+            if exceeded and not self._localizing:
+                # A contact begins: localize from its first settled frame on.
+                self.localizer.reset()
+                self._localizing = True
+            if self._localizing:
+                self.localizer.add(stamp, compensated, predictor.poses(nearest))
+                added = True
+        version = predictor.version
+        if added and version != self._estimated_version:
+            # Once per joint state is often enough: the point moves with the joints.
+            self._estimate = self.localizer.estimate()
+            self._estimated_version = version
+
+    def end_contact(self):
+        """The collision is over and the settled stream calm: drop the estimate."""
+        if self.calm:
+            self._localizing = False
+            self._estimate = None
+
+    @property
+    def estimate(self) -> Optional[ContactEstimate]:
+        """The latest estimate, its point at the pose of its latest frame."""
+        return self._estimate
+
+    def contact(self) -> Optional[ContactEstimate]:
+        """
+        Return the estimate with its point placed at the newest joint state's pose.
+
+        The localizer's latest frame is the settled stage's delay old; the point is fixed
+        to its link, so on a moving link it is moved to where the link is now.
+        """
+        estimate, version = self._estimate, self._predictor.version
+        if self._placed[0] is not estimate or self._placed[1] != version:
+            poses = self._predictor.current_poses()
+            placed = estimate
+            if estimate is not None and poses is not None:
+                pose = poses[estimate.link]
+                placed = replace(estimate,
+                                 point=pose[:3, :3] @ estimate.link_point + pose[:3, 3])
+            # Placed once per estimate and joint state, not once per wrench sample.
+            self._placed = (estimate, version, placed)
+        return self._placed[2]
