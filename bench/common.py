@@ -16,11 +16,11 @@ import sys
 from typing import Optional, Sequence
 
 from collision_detector.detection import DetectionConfig
-from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.localization import LocalizationConfig
-from collision_detector.pipeline import PipelineConfig
 from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.model.validation import load_params_file
+from collision_detector.pipeline import PipelineConfig
 from collision_detector.sim.trajectory import MotionCycle
 import numpy as np
 

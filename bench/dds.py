@@ -5,8 +5,8 @@ Each case runs three processes (``bench/dds_publisher.py``), all with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of this run's own:
 
 - the detector, ``python -m collision_detector.ros.node --ros-args --params-file
-  config/paper_robot.yaml`` (``-p input.take_all:=false`` for rclpy's one message per
-  wake-up), or the baseline relay (WrenchStamped in, the same out, ``rclpy.spin``);
+  config/paper_robot.yaml``, or the baseline relay (WrenchStamped in, the same out,
+  ``rclpy.spin``);
 - the cell's driver: ``wrench`` at the case's rate and ``joint_states`` at 500 Hz, computed
   first, then published on the wall clock with the wall clock as header stamps;
 - a receiver of ``~/compensated_wrench`` (matched to the publication by its header stamp:
@@ -123,8 +123,7 @@ def _case(kind: str, rate: int, take_all: bool, plan: dict, domain: int, work: P
     if kind == 'node':
         command = [py] + (['-m', 'cProfile', '-o', str(profile)] if profile else []) + [
             '-m', 'collision_detector.ros.node', '--ros-args', '--params-file',
-            str(common.CONFIGS['paper'])] + ([] if take_all else [
-                '-p', 'input.take_all:=false'])
+            str(common.CONFIGS['paper'])]
         stamped, count = NODE_TOPICS
     else:
         command = [py, '-m', 'bench.dds_publisher', 'relay']
@@ -344,8 +343,6 @@ def run(out, figures, facts: dict, quick: bool = False) -> str:
 
         for rate in plan['rates']:
             results.append(case('node', rate, True))
-            if not quick:
-                results.append(case('node', rate, False))
             if plan['relay']:
                 results.append(case('relay', rate))
         grid = [r for r in results if r['kind'] == 'node' and r['take_all']]

@@ -50,9 +50,9 @@ def _qos(reliable: bool, depth: int):
 
 def _streams(rate: float, warm: float, gap: float, measure: float):
     """Return the merged schedule (offsets ns, kinds, indices) and the prebuilt messages."""
-    from collision_detector.model.dynamics import RobotDynamics
     from collision_detector.model.description import description_from_params
-from collision_detector.model.validation import load_params_file
+    from collision_detector.model.dynamics import RobotDynamics
+    from collision_detector.model.validation import load_params_file
     from collision_detector.sim.cell import CellConfig, SimulatedCell
     from collision_detector.sim.trajectory import MotionCycle
     from geometry_msgs.msg import WrenchStamped

@@ -16,6 +16,7 @@ import argparse
 import importlib.util
 import json
 from pathlib import Path
+import re
 import sys
 import time
 
@@ -176,8 +177,21 @@ def main(argv=None) -> int:
         _run_part(part, out, figures, facts, args.quick, jobs, args.reuse)
     dds_markdown = _dds_section(out, figures, facts, args.quick)
     report = assemble(out, facts, args.quick, dds_markdown)
+    missing = _missing_figures(report)
+    if missing:
+        print(f'[bench] {report} refers to missing figures: {", ".join(missing)}',
+              file=sys.stderr)
+        return 1
     print(f'[bench] wrote {report} in {time.perf_counter() - started:.0f} s', file=sys.stderr)
     return 0
+
+
+def _missing_figures(report: Path) -> list:
+    """Return the figures the report shows that are not PNG files next to it."""
+    names = re.findall(r'\(figures/([^)\s]+\.png)\)', report.read_text(encoding='utf-8'))
+    return [name for name in names
+            if not (report.parent / 'figures' / name).is_file()
+            or (report.parent / 'figures' / name).read_bytes()[:8] != b'\x89PNG\r\n\x1a\n']
 
 
 if __name__ == '__main__':

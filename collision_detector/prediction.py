@@ -100,7 +100,7 @@ class LoadPredictor:
 
     @property
     def version(self) -> int:
-        """Changes whenever a joint state is stored or the buffer is reset."""
+        """Return a counter that changes whenever a joint state is stored or the buffer resets."""
         return self._joints.version
 
     def rejects(self, names: Sequence[str], positions: Sequence[float]) -> Optional[str]:

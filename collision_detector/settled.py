@@ -84,14 +84,14 @@ class SettledStage:
             self._estimated_version = version
 
     def end_contact(self):
-        """The collision is over and the settled stream calm: drop the estimate."""
+        """Drop the estimate once the collision is over and the settled stream calm."""
         if self.calm:
             self._localizing = False
             self._estimate = None
 
     @property
     def estimate(self) -> Optional[ContactEstimate]:
-        """The latest estimate, its point at the pose of its latest frame."""
+        """Return the latest estimate, its point at the pose of its latest frame."""
         return self._estimate
 
     def contact(self) -> Optional[ContactEstimate]:

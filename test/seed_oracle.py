@@ -2,8 +2,8 @@
 Independent numpy transcription of the seed paper's Newton-Euler sensor compensation.
 
 Test oracle only. It reads the flat parameter dict (as
-``collision_detector.model.validation.load_params_file`` returns it) and shares nothing with the code
-under test but the parameter names: no Pinocchio, no ``collision_detector``.
+``collision_detector.model.validation.load_params_file`` returns it) and shares nothing with
+the code under test but the parameter names: no Pinocchio, no ``collision_detector``.
 
 Outward recursion (the seed's equations, Craig's form), link i in its D-H frame {i}::
 

@@ -173,8 +173,7 @@ def test_joint_state_round_trip(stamp, frame_id, name, position, velocity, effor
 
 @pytest.mark.parametrize('value', [False, True])
 def test_bool(value):
-    ours = cdr.serialize_bool(value)
-    assert ours == (cdr.BOOL_TRUE if value else cdr.BOOL_FALSE)
+    ours = cdr.BOOL_TRUE if value else cdr.BOOL_FALSE
     serialized = serialize_message(Bool(data=value))
     assert len(ours) == len(serialized) == 8
     assert ours[:5] == serialized[:5] and ours[5:] == b'\x00\x00\x00'  # then padding

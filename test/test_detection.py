@@ -7,7 +7,7 @@ component lies in [-δ_f, δ_f] and every moment component in [-δ_m, δ_m].
 
 from collision_detector.detection import CollisionDetector
 from collision_detector.detection import DetectionConfig
-from collision_detector.detection import exceeds
+from collision_detector.detection import judge
 import numpy as np
 import pytest
 
@@ -42,7 +42,7 @@ def _run(detector, levels, config):
     return np.array(flags)
 
 
-def test_exceeds_is_the_seed_rule_on_random_and_boundary_wrenches():
+def test_judge_is_the_seed_rule_on_random_and_boundary_wrenches():
     config = _config()
     thresholds = config.thresholds
     rng = np.random.default_rng(1)
@@ -53,24 +53,24 @@ def test_exceeds_is_the_seed_rule_on_random_and_boundary_wrenches():
             wrench[axis] = rng.choice([-1.0, 1.0]) * thresholds[axis] * rng.choice(
                 [1.0, 1.0 + 1e-12, 1.0 - 1e-12])
         expected = _seed_s(wrench, config.force_threshold, config.torque_threshold)
-        assert exceeds(wrench, thresholds) == bool(expected)
+        assert judge(wrench, thresholds, 0.5)[0] == bool(expected)
 
 
-def test_exceeds_axis_by_axis():
+def test_judge_axis_by_axis():
     config = _config()
     thresholds = config.thresholds
-    assert not exceeds(np.zeros(6), thresholds)
-    assert not exceeds(thresholds.copy(), thresholds)
-    assert not exceeds(-thresholds, thresholds)
+    assert not judge(np.zeros(6), thresholds, 0.5)[0]
+    assert not judge(thresholds.copy(), thresholds, 0.5)[0]
+    assert not judge(-thresholds, thresholds, 0.5)[0]
     for axis in range(6):
         for sign in (-1.0, 1.0):
             wrench = 0.99 * thresholds * sign
             wrench[axis] = sign * thresholds[axis] * 1.001
-            assert exceeds(wrench, thresholds)
+            assert judge(wrench, thresholds, 0.5)[0]
             # A value beyond another axis's (smaller) threshold but inside its own is fine.
             wrench = np.zeros(6)
             wrench[axis] = sign * thresholds[axis]
-            assert not exceeds(wrench, thresholds)
+            assert not judge(wrench, thresholds, 0.5)[0]
 
 
 @pytest.mark.parametrize('length', [1, 2])
@@ -154,7 +154,7 @@ def test_noise_ten_sigma_below_thresholds_never_flags():
     detector = CollisionDetector(config)
     for k in range(100000):
         wrench = sigma * rng.standard_normal(6)
-        exceeded = exceeds(wrench, config.thresholds)
+        exceeded = judge(wrench, config.thresholds, 0.5)[0]
         calm = bool(np.all(np.abs(wrench) < config.release_ratio * config.thresholds))
         assert not detector.update(T0 + k * DT, exceeded, calm)
 

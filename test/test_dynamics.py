@@ -12,8 +12,8 @@ import subprocess
 import sys
 import textwrap
 
-from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
 import numpy as np
 import pytest
 import seed_oracle
@@ -467,12 +467,27 @@ def test_six_dof_flange_at_zero(six_dof_params):
 # ---------------------------------------------------------------------------------------
 # The numerical core without ROS.
 
-CORE_MODULES = ('robot', 'dynamics', 'joint_state', 'detection', 'localization', 'pipeline')
+# Every module that must import without ROS, by name: a module added to the core must be
+# added here, and one deleted fails the test (the discovery below must find exactly these).
+CORE_MODULES = (
+    'config', 'detection', 'joint_state', 'localization', 'pipeline', 'prediction',
+    'settled', 'tare',
+    'model.description', 'model.dynamics', 'model.geometry', 'model.validation',
+    'sim.cell', 'sim.demo', 'sim.evaluation', 'sim.trajectory',
+)
+# The ROS side: the node and its units, and the simulated cell's own node and monitor.
+ROS_MODULES = ('ros.', 'sim.cell_node', 'sim.monitor')
+
+
+def _package_modules(repo_root):
+    package = repo_root / 'collision_detector'
+    return sorted('.'.join(path.relative_to(package).with_suffix('').parts)
+                  for path in package.rglob('*.py') if path.name != '__init__.py')
+
 
 BLOCKED_IMPORT_SCRIPT = textwrap.dedent("""
     import importlib
     import importlib.abc
-    import importlib.util
     import sys
 
 
@@ -495,13 +510,17 @@ BLOCKED_IMPORT_SCRIPT = textwrap.dedent("""
     imported = []
     for module in sys.argv[1:]:
         name = 'collision_detector.' + module
-        if module in ('robot', 'dynamics') or importlib.util.find_spec(name) is not None:
-            importlib.import_module(name)
-            imported.append(module)
+        importlib.import_module(name)
+        imported.append(module)
     assert 'rclpy' not in sys.modules, 'rclpy was imported'
     assert not [m for m in sys.modules if m.split('.')[0].endswith('_msgs')]
     print(' '.join(imported))
 """)
+
+
+def test_the_core_list_names_every_module_outside_ros(repo_root):
+    core = [m for m in _package_modules(repo_root) if not m.startswith(ROS_MODULES)]
+    assert sorted(core) == sorted(CORE_MODULES)
 
 
 def test_numerical_core_imports_without_rclpy(repo_root):
@@ -512,8 +531,4 @@ def test_numerical_core_imports_without_rclpy(repo_root):
                             cwd=str(repo_root), env=env, capture_output=True, text=True,
                             timeout=120)
     assert result.returncode == 0, result.stderr
-    imported = result.stdout.split()
-    assert imported[:2] == ['robot', 'dynamics']
-    for module in CORE_MODULES[2:]:
-        present = (repo_root / 'collision_detector' / f'{module}.py').exists()
-        assert (module in imported) == present, module
+    assert result.stdout.split() == list(CORE_MODULES)

@@ -20,7 +20,7 @@ Cases already covered elsewhere are not repeated here: a wrench in another frame
 import math
 import time
 
-from collision_detector import params
+from collision_detector import config
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
@@ -500,25 +500,20 @@ CHANGEABLE = {
                                                [0.1, 0.1, 0.0], [-0.1] * 3]),
     'detection.debounce_time': (0.004, [[0.004], 1, NAN, -0.001, math.inf]),
     'detection.release_time': (0.1, ['long', NAN, -0.1]),
-    'detection.release_ratio': (0.4, [True, NAN, 0.0, -0.5, 1.5]),
     'joint_state_timeout': (0.08, [[0.08], NAN, 0.0, -0.05, math.inf]),
-    'joint_state.accel_window': (0.03, ['0.03', NAN, 0.0, -0.02]),
-    'joint_state.lookahead': (0.015, [1, NAN, -0.01]),
-    'joint_state.uncertainty_gain': (3.0, [[3.0], NAN, -1.0]),
-    'joint_state.max_jerk': (30.0, ['x', NAN, -1.0, 30]),
+    'joint_state_max_jerk': (30.0, ['x', NAN, -1.0, 30]),
     'fail_safe': (False, [1, 'no', 0.0]),
-    'localization.moment_noise': (0.02, ['x', NAN, -0.01]),
-    'localization.max_line_uncertainty': (0.01, [[0.01], NAN, 0.0, -0.01]),
-    'localization.correlation_time': (0.03, [3, NAN, 0.0, -0.03]),
-    'localization.link_margin': (0.2, ['x', NAN, -0.1]),
     'tare.samples': (50, [50.0, '50', 0, -5]),
     'tare.timeout': (2.0, [2, NAN, 0.0, -1.0]),
-    'marker.scale': (0.004, [[0.004], NAN, 0.0, -0.002]),
+    'payload.mass': (0.0, ['x', NAN, -1.0, 1]),  # 0: the static input stays valid
+    'payload.com': ([0.0, 0.0, 0.05], [[0.0] * 2, [NAN] * 3, 0.05]),
+    'payload.inertia': ([0.01, 0.0, 0.0, 0.01, 0.0, 0.01],
+                        [[0.01] * 5, [-0.01, 0.0, 0.0, 0.01, 0.0, 0.01]]),
 }
 
 
 def test_every_changeable_parameter_has_a_case():
-    changeable = {spec.name for spec in params.SPECS if not spec.read_only}
+    changeable = {spec.name for spec in config.SPECS if not spec.read_only}
     assert changeable == set(CHANGEABLE)
 
 

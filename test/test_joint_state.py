@@ -175,14 +175,13 @@ def test_constant_acceleration_extrapolation_and_both_ddq_estimates(velocities):
         stamp = stamps[-1] + ahead
         state, reason = buffer.state_at(stamp)
         assert reason is None
-        assert state.age == pytest.approx(ahead, abs=1e-12)
         q, dq = _quadratic(stamp)
         np.testing.assert_allclose(state.ddq, A, atol=1e-6)
         np.testing.assert_allclose(state.dq, dq, atol=1e-8)
         np.testing.assert_allclose(state.q, q, atol=1e-9)
     # Centred, where the joint states reach the look-ahead.
     stamp = stamps[30] + 0.0007
-    assert buffer.covers(stamp)
+    assert buffer.latest_stamp >= stamp + config.lookahead
     state, reason = buffer.state_at(stamp, centred=True)
     assert reason is None
     np.testing.assert_allclose(state.ddq, A, atol=1e-6)
@@ -226,7 +225,7 @@ def _ramp_run(noise, seed=4, duration=0.05, config=JointStateConfig()):
         assert reason is None
         causal.append(state.ddq[0])
         causal_bound.append(state.ddq_uncertainty[0])
-        ages.append(state.age)
+        ages.append(stamp - buffer.latest_stamp)
     # Centred estimates once every joint state is in.
     while j < len(joint_stamps):
         q, dq, _ = motion(joint_stamps[j])
@@ -234,7 +233,7 @@ def _ramp_run(noise, seed=4, duration=0.05, config=JointStateConfig()):
         j += 1
     centred = []
     for stamp in wrench_stamps:
-        assert buffer.covers(stamp)
+        assert buffer.latest_stamp >= stamp + config.lookahead
         state, _ = buffer.state_at(stamp, centred=True)
         centred.append(state.ddq[0])
     ages = np.array(ages)

@@ -8,16 +8,16 @@ lines, back-projection, midpoint, error factor ζ) transcribed here from the pap
 
 import math
 
-from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.localization import LeastSquaresLocalizer
-from collision_detector.localization import line_nearest_polyline
 from collision_detector.localization import line_of_action
+from collision_detector.localization import lines_nearest_polylines
 from collision_detector.localization import LocalizationConfig
-from collision_detector.localization import nearest_on_polyline
+from collision_detector.localization import nearest_on_polylines
 from collision_detector.localization import projected_angle
 from collision_detector.localization import ProjectionLocalizer
 from collision_detector.localization import seed_projection
 from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
 import numpy as np
 import pytest
 
@@ -83,7 +83,7 @@ def test_nearest_on_polyline_against_brute_force():
         point = rng.uniform(-0.8, 0.8, 3)
         samples = _segment_samples(polyline)
         distances = np.linalg.norm(samples - point, axis=1)
-        nearest, distance = nearest_on_polyline(polyline, point)
+        nearest, distance = nearest_on_polylines(polyline, point)
         assert distance == pytest.approx(distances.min(), abs=1e-6)
         assert distance == pytest.approx(np.linalg.norm(nearest - point), abs=1e-12)
         assert _on_polyline(polyline, nearest)
@@ -102,11 +102,11 @@ def test_line_nearest_polyline_against_brute_force():
         offsets = samples - origin
         across = offsets - np.outer(offsets @ unit, unit)
         distances = np.linalg.norm(across, axis=1)
-        point, distance = line_nearest_polyline(origin, direction, polyline)
+        point, distance = lines_nearest_polylines(origin, direction, polyline)
         assert distance == pytest.approx(distances.min(), abs=1e-6)
         # The point lies on the line, and the polyline is that far from it.
         assert np.linalg.norm(np.cross(point - origin, unit)) < 1e-9
-        assert nearest_on_polyline(polyline, point)[1] == pytest.approx(distance, abs=1e-6)
+        assert nearest_on_polylines(polyline, point)[1] == pytest.approx(distance, abs=1e-6)
         best = samples[np.argmin(distances)]
         foot = origin + ((best - origin) @ unit) * unit
         assert np.linalg.norm(point - foot) < 1e-3

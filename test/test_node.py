@@ -14,10 +14,10 @@ import math
 from pathlib import Path
 import time
 
-from collision_detector.model.dynamics import RobotDynamics
-from collision_detector.ros.node import CollisionDetectorNode
 from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.model.validation import load_params_file
+from collision_detector.ros.node import CollisionDetectorNode
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
@@ -410,7 +410,7 @@ def test_parameters_at_run_time(make_cell):
         assert not result.successful
         assert 'detection.force_threshold' in result.reason
     assert not cell.set_params(detection__force_threshold=[1, 1, 1])[0].successful  # integers
-    assert not cell.set_params(detection__release_ratio=1.5)[0].successful
+    assert not cell.set_params(detection__debounce_time=-1.0)[0].successful
     assert cell.get_param('detection.force_threshold') == [1.0, 1.0, 1.0]
     result = cell.set_params(links__mass=[1.0, 1.0, 1.0])[0]
     assert not result.successful and 'read-only' in result.reason

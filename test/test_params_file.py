@@ -28,7 +28,7 @@ def _edit(tree, name, value):
     """Set (or, with value None, delete) a dotted parameter in a ros__parameters tree."""
     *path, leaf = name.split('.')
     for key in path:
-        tree = tree[key]
+        tree = tree.setdefault(key, {})
     if value is None:
         del tree[leaf]
     else:
@@ -53,7 +53,8 @@ BROKEN = [
     ('integers for doubles', 'gravity', [0, 0, -10]),
     ('mixed list', 'sensor.position', [0.0, 0, 0.0]),
     ('not a number', 'dh.alpha', [math.nan, -1.5707963267948966, 0.0]),
-    ('out of range', 'detection.release_ratio', 1.5),
+    ('out of range', 'detection.debounce_time', -0.5),
+    ('negative payload', 'payload.mass', -1.0),
     ('unknown method', 'localization.method', 'guess'),
 ]
 
@@ -154,26 +155,26 @@ def test_empty_optional_arrays_and_saturation_from_a_file(tmp_path):
 
 
 def test_defaults_match_the_core_and_changes_are_validated():
-    from collision_detector import params
+    from collision_detector import config as schema
     from collision_detector.pipeline import PipelineConfig
+    from collision_detector.ros import parameters as params
     from rclpy.parameter import Parameter
 
-    config = params.read_pipeline_config({})
+    config = schema.read_pipeline_config({})
     core = PipelineConfig()
     assert config.detection.thresholds.tolist() == core.detection.thresholds.tolist()
     assert (config.joint_state, config.localization, config.fail_safe, config.tare_samples) \
         == (core.joint_state, core.localization, core.fail_safe, core.tare_samples)
     settings = params.read_node_settings({})
-    assert (settings.tare_timeout, settings.diagnostics_period, settings.marker_scale) == \
-        (5.0, 1.0, 0.002)
+    assert (settings.tare_timeout, settings.diagnostics_period) == (5.0, 1.0)
 
     current = {'detection.force_threshold': [0.4923] * 3}
     assert params.validate_change(
         current, [Parameter('detection.force_threshold', value=[1.0, 2.0, 3.0])]).successful
     assert current == {'detection.force_threshold': [0.4923] * 3}  # no side effect
-    for name, value in (('detection.release_ratio', 0.0), ('joint_state_timeout', -0.1),
-                        ('sensor.saturation', [1.0] * 5), ('marker.scale', 0.0),
-                        ('tare.samples', 0)):
+    for name, value in (('detection.debounce_time', -1.0), ('joint_state_timeout', -0.1),
+                        ('sensor.saturation', [1.0] * 5), ('tare.timeout', 0.0),
+                        ('tare.samples', 0), ('payload.mass', -2.0)):
         result = params.validate_change(current, [Parameter(name, value=value)])
         assert not result.successful and f"'{name}'" in result.reason
     unset = params.validate_change(current, [Parameter('fail_safe', Parameter.Type.NOT_SET)])

@@ -10,11 +10,11 @@ q, q̇, q̈ of an analytic trajectory; contacts add [F, P × F] at a known point
 import math
 
 from collision_detector.detection import DetectionConfig
-from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.joint_state import JointStateConfig
+from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.pipeline import Pipeline
 from collision_detector.pipeline import PipelineConfig
-from collision_detector.model.description import description_from_params
 import numpy as np
 import pytest
 
@@ -404,7 +404,7 @@ def test_tare_is_refused_during_a_collision(paper_params):
     assert results[-1].collision
     reason = pipeline.start_tare()
     assert isinstance(reason, str) and reason
-    assert pipeline._tare is None
+    assert not pipeline.tare.running
     np.testing.assert_allclose(pipeline.bias, 0.0)
 
 

@@ -18,12 +18,12 @@ Examples are derandomized (reproducible in CI) and few enough to run in seconds.
 
 import math
 
-from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.localization import LeastSquaresLocalizer
 from collision_detector.localization import LocalizationConfig
+from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.pipeline import Pipeline
 from collision_detector.pipeline import PipelineConfig
-from collision_detector.model.description import description_from_params
 from hypothesis import assume
 from hypothesis import event
 from hypothesis import given

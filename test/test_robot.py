@@ -1,13 +1,13 @@
-"""Tests of collision_detector.model.description: parameter validation and the robot description."""
+"""Tests of collision_detector.model: parameter validation and the robot description."""
 
 import math
 import warnings
 
 from collision_detector.model.description import description_from_params
+from collision_detector.model.geometry import rpy_matrix
 from collision_detector.model.validation import load_params_file
 from collision_detector.model.validation import ParameterError
 from collision_detector.model.validation import PhysicsWarning
-from collision_detector.model.geometry import rpy_matrix
 import numpy as np
 import pytest
 
@@ -30,6 +30,7 @@ PER_JOINT = {'dh.a': 1, 'dh.alpha': 1, 'dh.d': 1, 'dh.theta_offset': 1, 'links.m
 FIXED = {'base.com': 3, 'gravity': 3, 'sensor.position': 3, 'sensor.rpy': 3,
          'skeleton.tip': 3}
 ARRAYS = sorted(PER_JOINT) + sorted(FIXED)
+REQUIRED_ARRAYS = ('dh.a', 'dh.alpha', 'dh.d', 'links.mass', 'links.com', 'links.inertia')
 
 
 def _valid(params):
@@ -48,8 +49,9 @@ def test_wrong_length_names_the_array(paper_params, name, change):
     value = {'short': list(params[name])[:-1], 'long': list(params[name]) + [0.0],
              'empty': []}[change]
     params[name] = value
-    if name == 'skeleton.tip' and change == 'empty':
-        # An empty tip means "use the default", as ROS cannot leave an array undeclared.
+    if name not in REQUIRED_ARRAYS and change == 'empty':
+        # An optional array given empty means "use the default": a ROS params file's []
+        # arrives as "not set" (ROS cannot leave an array undeclared).
         description_from_params(params)
         return
     _assert_names(params, name)

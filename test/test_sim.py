@@ -4,8 +4,8 @@ from dataclasses import replace
 import os
 import time
 
-from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.model.validation import load_params_file
 from collision_detector.sim.cell import CellConfig
 from collision_detector.sim.cell import contact_distance

@@ -171,7 +171,8 @@ def description_from_params(params: Mapping[str, Any]) -> RobotDescription:
                   inertia=inertia_tensor('links.inertia', inertias[i], f'link {i + 1}'))
         for i in range(n))
 
-    base = RigidBody(mass=read_number(params, 'base.mass', default=0.0, non_negative=True), com=read_vector(params, 'base.com', 3, default=[0.0] * 3),
+    base = RigidBody(mass=read_number(params, 'base.mass', default=0.0, non_negative=True),
+                     com=read_vector(params, 'base.com', 3, default=[0.0] * 3),
                      inertia=np.zeros((3, 3)))
 
     gravity = read_vector(params, 'gravity', 3, default=[0.0, 0.0, -STANDARD_GRAVITY])

@@ -6,7 +6,7 @@ import numpy as np
 
 
 def skew(vector) -> np.ndarray:
-    """Return the cross-product matrix of a 3-vector: skew(a) @ b = a × b."""
+    """Return the cross-product matrix of a 3-vector a, the matrix that maps b to a × b."""
     x, y, z = vector
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 

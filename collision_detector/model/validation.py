@@ -7,8 +7,8 @@ the node all read their values through these functions.
 """
 
 import math
-import warnings
 from typing import Any, Iterable, Mapping, Optional
+import warnings
 
 import numpy as np
 

@@ -47,8 +47,8 @@ from .cell import table2_pushes
 from .trajectory import MotionCycle
 from .trajectory import SEED_ACCELERATIONS
 from .trajectory import SEED_TARGETS
-from ..model.dynamics import RobotDynamics
 from ..model.description import description_from_params
+from ..model.dynamics import RobotDynamics
 from ..model.validation import load_params_file
 
 PUSH_SETS = ('table2', 'none')

@@ -27,8 +27,8 @@ import numpy as np
 from .cell import CellConfig, SimulatedCell, table2_pushes
 from .evaluation import replay, SEED_FORCE_ERROR, SEED_POSITION_ERROR
 from .trajectory import MotionCycle
-from ..model.dynamics import RobotDynamics
 from ..model.description import description_from_params
+from ..model.dynamics import RobotDynamics
 from ..model.validation import load_params_file
 
 

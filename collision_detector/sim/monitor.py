@@ -143,7 +143,7 @@ def watch(cell_process, config, cycles: int, row, header: str) -> int:
 
     """
     from ..model.description import description_from_params
-from ..model.validation import load_params_file
+    from ..model.validation import load_params_file
     dynamics = RobotDynamics(description_from_params(load_params_file(config)))
     pushes: tuple = table2_pushes(dynamics, MotionCycle())[:cycles]
     rclpy.init()
