@@ -18,8 +18,8 @@ from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.pipeline import Pipeline
 from collision_detector.sim.cell import (CellConfig, SimulatedCell, TABLE2_DISTANCES,
                                          table2_pushes)
-from collision_detector.sim.evaluation import (replay, Scorer, SEED_FORCE_ERROR,
-                                               SEED_POSITION_ERROR)
+from collision_detector.sim.evaluation import (judge_events, replay, Scorer,
+                                               SEED_FORCE_ERROR, SEED_POSITION_ERROR)
 import numpy as np
 
 from . import common
@@ -139,13 +139,7 @@ def free_task(sigma_f: float, seed: int, t_start: float, t_end: float, model=Non
     pipeline = Pipeline(_detector(model), common.pipeline_config('paper'))
     scorer = Scorer(())
     flagged = 0
-    for event in cell.run(t_end, t_start=t_start):
-        if event[0] == 'joint_state':
-            _, stamp, names, q, dq = event
-            pipeline.add_joint_state(stamp, names, q, dq)
-            continue
-        _, stamp, wrench, truth = event
-        result = pipeline.process(stamp, wrench)
+    for stamp, result, truth in judge_events(pipeline, cell.run(t_end, t_start=t_start)):
         scorer.add(stamp, result.collision, result.compensated, result.contact, truth,
                    result.fault)
         flagged += bool(result.collision and result.fault is None)
@@ -167,13 +161,7 @@ def trace_task(index: int, quick: bool) -> dict:
     t_start, t_end = (push.onset - 0.3, push.release + 0.3) if quick else (0.0, motion.period)
     pipeline = Pipeline(common.dynamics('paper'), common.pipeline_config('paper'))
     stamps, compensated, thresholds, flags, contact = [], [], [], [], []
-    for event in cell.run(t_end, t_start=t_start):
-        if event[0] == 'joint_state':
-            _, stamp, names, q, dq = event
-            pipeline.add_joint_state(stamp, names, q, dq)
-            continue
-        _, stamp, wrench, truth = event
-        result = pipeline.process(stamp, wrench)
+    for stamp, result, truth in judge_events(pipeline, cell.run(t_end, t_start=t_start)):
         if result.compensated is None:
             continue
         stamps.append(stamp)

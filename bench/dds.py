@@ -421,8 +421,8 @@ def _markdown(results, grid, sustained, top, profile_result, stats, plan, settin
           '(`/proc/*/stat`, sampled every 0.5 s, over a span covering the window), i.e. '
           'other work sharing the 2 cores. "driver rate" is the rate the driver achieved; "late '
           'p99" how far behind its schedule it published. The '
-          'baseline relay (`bench/dds_publisher.py relay`) is the minimal rclpy node the '
-          'issue measured: `wrench` in (same QoS as the node), the same WrenchStamped out '
+          'baseline relay (`bench/dds_publisher.py relay`) is a minimal rclpy node: '
+          '`wrench` in (same QoS as the node), the same WrenchStamped out '
           '(stamped, so its latency is measured the same way), `rclpy.spin`.\n']
     order = {('node', True): 0, ('node', False): 1, ('relay', True): 2}
     rows = [_row(r) for r in sorted(

@@ -1,5 +1,5 @@
 """
-Fault injection over real topics on localhost: every bad input of issue 4 against a real node.
+Fault injection over real topics on localhost: each bad input the README lists, on a real node.
 
 Each test starts a fresh in-process :class:`CollisionDetectorNode` with the paper's robot
 (the :class:`test_node.Cell` harness: a driver node publishes wrenches and joint states on

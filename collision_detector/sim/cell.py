@@ -7,11 +7,11 @@ sampled at ``joint_state_rate`` (500 Hz) at stamps k / rate; wrenches at ``wrenc
 wrench shares a stamp with a joint state. Stamps are the true sample times, s since the
 start of the first cycle.
 
-The sensor reads the load on the sensor (INTERFACE.md): the robot's own gravity and inertial
-load, :meth:`RobotDynamics.sensor_wrench` at the true state, plus, during a push, the
-external wrench [F, P x F] of the force F (on the robot, sensor frame) at the contact point
-P (sensor frame, fixed to the pushed link), plus Gaussian noise. Joint states carry Gaussian
-encoder noise on positions and velocities (velocities optional).
+The sensor reads the load the robot puts on it (the package's sign convention): the robot's
+own gravity and inertial load, :meth:`RobotDynamics.sensor_wrench` at the true state, plus,
+during a push, the external wrench [F, P x F] of the force F (on the robot, sensor frame) at
+the contact point P (sensor frame, fixed to the pushed link), plus Gaussian noise. Joint
+states carry Gaussian encoder noise on positions and velocities (velocities optional).
 
 Everything here is pure numpy on top of the dynamics; no ROS.
 """

@@ -16,7 +16,7 @@ the acceptance figures use the stricter of each.
 
 from dataclasses import dataclass
 import math
-from typing import Iterable, List, Optional, Sequence
+from typing import Iterable, Iterator, List, Optional, Sequence
 
 import numpy as np
 
@@ -241,9 +241,9 @@ class Scorer:
                         free_time=free_time, samples=self._samples, faults=self._faults)
 
 
-def replay(pipeline: Pipeline, events: Iterable[tuple], pushes: Sequence[Push]) -> RunScore:
+def judge_events(pipeline: Pipeline, events: Iterable[tuple]) -> Iterator[tuple]:
     """
-    Feed a cell's events (:meth:`SimulatedCell.run`) through a pipeline and score it.
+    Feed a cell's events (:meth:`SimulatedCell.run`) through a pipeline, in their order.
 
     Parameters
     ----------
@@ -251,18 +251,26 @@ def replay(pipeline: Pipeline, events: Iterable[tuple], pushes: Sequence[Push]) 
         A fresh pipeline for the cell's robot.
     events : iterable of tuple
         ``('joint_state', stamp, names, q, dq)`` and ``('wrench', stamp, wrench, truth)``.
-    pushes : sequence of Push
-        The cell's pushes.
+
+    Yields
+    ------
+    (float, SampleResult, Truth)
+        Per wrench sample: its stamp (s), the pipeline's result and the cell's truth.
 
     """
-    scorer = Scorer(pushes)
     for event in events:
         if event[0] == 'joint_state':
             _, stamp, names, q, dq = event
             pipeline.add_joint_state(stamp, names, q, () if dq is None else dq)
         else:
             _, stamp, wrench, truth = event
-            result = pipeline.process(stamp, wrench)
-            scorer.add(stamp, result.collision, result.compensated, result.contact, truth,
-                       result.fault)
+            yield stamp, pipeline.process(stamp, wrench), truth
+
+
+def replay(pipeline: Pipeline, events: Iterable[tuple], pushes: Sequence[Push]) -> RunScore:
+    """Feed a cell's events through a pipeline (:func:`judge_events`) and score it."""
+    scorer = Scorer(pushes)
+    for stamp, result, truth in judge_events(pipeline, events):
+        scorer.add(stamp, result.collision, result.compensated, result.contact, truth,
+                   result.fault)
     return scorer.score()
