@@ -463,9 +463,16 @@ def _report(r: dict, plan: dict, figures, facts: dict, quick: bool) -> dict:
                      f'encoders {cell.position_noise} rad / {cell.velocity_noise} rad/s, '
                      f'{cell.wrench_rate:.0f} Hz wrench / {cell.joint_state_rate:.0f} Hz joint '
                      "states; paper's thresholds 0.4923 N / 0.05 N m")
-    table2 = r['table2']
 
-    # -- a. Table 2
+    _table2_section(r['table2'], figures, facts, settings_cell, md, headline)
+    sweeps = _sweeps_section(r, plan, figures, facts, settings_cell, md)
+    _false_alarm_section(r, plan, sweeps, figures, facts, settings_cell, md, headline)
+    _trace_section(r['trace'], figures, facts, settings_cell, md)
+    return {'markdown': '\n'.join(md), 'headline': headline}
+
+
+def _table2_section(table2, figures, facts, settings_cell, md, headline):
+    """Append the seed's Table 2 side by side, for both methods, with its figure."""
     md.append("## Accuracy: the seed's Table 2, side by side\n")
     md.append(
         "The ten benchmark pushes (`table2_pushes`: 100 N in the directions of the seed's "
@@ -537,7 +544,9 @@ def _report(r: dict, plan: dict, figures, facts: dict, quick: bool) -> dict:
                   settings_cell + '; whole ten-cycle replay')
     md.append('![position error against distance](figures/table2_position_vs_distance.png)\n')
 
-    # -- c. sweeps
+
+def _sweeps_section(r, plan, figures, facts, settings_cell, md) -> dict:
+    """Append the noise, wander and model-error sweeps; return what the next section needs."""
     md.append('## Accuracy: sweeps\n')
     md.append(
         f'Each point replays the pushes {_pushes_text(plan)} from {LEAD} s before onset to '
@@ -654,7 +663,12 @@ def _report(r: dict, plan: dict, figures, facts: dict, quick: bool) -> dict:
               'makes it undetectable as a new event.\n')
     md.append('![position error against model error](figures/sweep_model.png)\n')
 
-    # -- d. false alarms and latency
+    return {'sigmas': sigmas, 'fa': fa, 'latency_series': latency_series}
+
+
+def _false_alarm_section(r, plan, sweeps, figures, facts, settings_cell, md, headline):
+    """Append the false alarms and latency against sensor noise."""
+    sigmas, fa, latency_series = sweeps['sigmas'], sweeps['fa'], sweeps['latency_series']
     md.append('## False alarms and detection latency against sensor noise\n')
     default_fa = fa[sigmas.index(DEFAULT_CELL.force_noise)] if (
         DEFAULT_CELL.force_noise in sigmas) else _merge_free(list(r['fa'].values()))
@@ -699,8 +713,10 @@ def _report(r: dict, plan: dict, figures, facts: dict, quick: bool) -> dict:
     headline['latency'] = {'median': default_lat['latency_median'],
                            'p99': default_lat['latency_p99']}
 
-    # -- e. trace
-    trace = r['trace'][next(iter(r['trace']))]
+
+def _trace_section(traces, figures, facts, settings_cell, md):
+    """Append the tuning picture: one cycle's compensated wrench, thresholds and flag."""
+    trace = traces[next(iter(traces))]
     nominal = (0.4923, 0, 0, 0.05)
     _fig_trace(trace, nominal, facts, figures / 'trace.png', settings_cell)
     md.append('## The tuning picture: compensated wrench over one cycle\n')
@@ -716,7 +732,6 @@ def _report(r: dict, plan: dict, figures, facts: dict, quick: bool) -> dict:
               f'compensated |F| outside it: max '
               f"{np.max(np.abs(trace['compensated'][~trace['in_contact'], :3])):.3f} N.\n")
     md.append('![compensated wrench trace](figures/trace.png)\n')
-    return {'markdown': '\n'.join(md), 'headline': headline}
 
 
 def _travel(push) -> float:
