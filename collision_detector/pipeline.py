@@ -164,7 +164,7 @@ class Pipeline:
         self._thresholds = config.detection.thresholds
         self.detector.config = config.detection
         self.predictor.reconfigure(config.joint_state)
-        self.settled.localizer.config = config.localization
+        self.settled.reconfigure(config.localization)
         self.tare.samples = config.tare_samples
 
     def set_payload(self, payload: RigidBody):

@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from .detection import CollisionDetector, judge
-from .localization import ContactEstimate
+from .localization import ContactEstimate, LocalizationConfig
 from .prediction import LoadPredictor
 
 
@@ -42,6 +42,10 @@ class SettledStage:
         self.localizer = localizer
         self._pending: deque = deque(maxlen=max_pending)
         self.reset()
+
+    def reconfigure(self, localization: LocalizationConfig):
+        """Take new localizer settings (the method itself cannot change)."""
+        self.localizer.config = localization
 
     def reset(self):
         """Forget waiting samples, the contact and its estimate."""

@@ -50,7 +50,7 @@ class TareService:
         def expire():
             timer.cancel()
             self.finish(self._pipeline.cancel_tare(
-                f'fewer than {self._pipeline.tare.samples} wrench samples with a known robot '
+                f'fewer than {self._pipeline.config.tare_samples} wrench samples with a known robot '
                 f'state within {timeout} s'))
 
         timer = self._node.create_timer(timeout, expire)
