@@ -50,8 +50,8 @@ class TareService:
         def expire():
             timer.cancel()
             self.finish(self._pipeline.cancel_tare(
-                f'fewer than {self._pipeline.config.tare_samples} wrench samples with a known robot '
-                f'state within {timeout} s'))
+                f'fewer than {self._pipeline.config.tare_samples} wrench samples with a known '
+                f'robot state within {timeout} s'))
 
         timer = self._node.create_timer(timeout, expire)
         try:
