@@ -132,8 +132,8 @@ SPECS: Tuple[Spec, ...] = (
     Spec('detection.torque_threshold', DOUBLE_ARRAY, _DETECTION.torque_threshold.tolist(),
          'collision threshold on each compensated moment axis, N m (3 values, > 0)'),
     Spec('detection.debounce_time', DOUBLE, _DETECTION.debounce_time,
-         'an exceedance must last this long to start a collision, s', at_least=0.0,
-         at_most=_INF),
+         'an exceedance just over the thresholds must last this long to start a collision, '
+         's; a larger one less, never fewer than two samples', at_least=0.0, at_most=_INF),
     Spec('detection.release_time', DOUBLE, _DETECTION.release_time,
          'every axis must stay within the release band this long to end a collision, s',
          at_least=0.0, at_most=_INF),

@@ -12,8 +12,8 @@ The flow of a sample at stamp t:
    changes, and the sample is compared with the nominal thresholds. A small contact is thus
    caught ``lookahead`` later instead of never, and the localizer is fed only settled
    samples.
-3. The detector (debounce, hysteresis) takes "immediate or settled exceeded"; while a
-   collision is active the localizer gives the contact point.
+3. The detector (a sequential test on each stage's exceedance, hysteresis) takes both
+   stages' judgements; while a collision is active the localizer gives the contact point.
 
 Everything here is plain numpy and Pinocchio, so the same object replays recorded arrays
 offline (tests, benchmarks) as fast as the machine allows.
@@ -245,7 +245,7 @@ class Pipeline:
             return self._unknown(stamp, fault)
         if config.saturation is not None and (np.abs(wrench) >= config.saturation).any():
             # The reading is clipped: the true load is unknown and at least this large.
-            active = self.detector.update(stamp, True, False)
+            active = self.detector.update(stamp, math.inf, False)
             return SampleResult(stamp=stamp, collision=True,
                                 contact=self.settled.contact() if active else None,
                                 fault='sensor saturated', onset=False)
@@ -258,12 +258,12 @@ class Pipeline:
         compensated = wrench - predicted - self.bias
         thresholds = self._thresholds + widening
         release_ratio = config.detection.release_ratio
-        exceeded, calm = judge(compensated, thresholds, release_ratio)
+        excess, calm = judge(compensated, thresholds, self._thresholds, release_ratio)
 
         was_active = self.detector.active
         self.settled.add(stamp, wrench)
         self.settled.run(self.bias, self._thresholds, release_ratio)
-        active = self.detector.update(stamp, exceeded, calm)
+        active = self.detector.update(stamp, excess, calm)
         if not active:
             self.settled.end_contact()
         tare = None

@@ -72,9 +72,10 @@ class SettledStage:
                 continue
             load, widening, nearest = settled
             compensated = wrench - load - bias
-            exceeded, self.calm = judge(compensated, thresholds + widening, release_ratio)
-            self._detector.update_settled(stamp, exceeded, self.calm)
-            if exceeded and not self._localizing:
+            excess, self.calm = judge(compensated, thresholds + widening, thresholds,
+                                      release_ratio)
+            self._detector.update_settled(stamp, excess, self.calm)
+            if excess > 0.0 and not self._localizing:
                 # A contact begins: localize from its first settled frame on.
                 self.localizer.reset()
                 self._localizing = True

@@ -409,33 +409,39 @@ def test_tare_is_refused_during_a_collision(paper_params):
 
 
 def test_debounce_and_thresholds_come_from_the_config(paper_params):
-    # A 1 N force held 1 ms (under the 2 ms debounce) never raises the flag; with the
-    # debounce at 0 it does at once.
-    for debounce, expected in ((0.002, False), (0.0, True)):
+    # Two 1 kHz samples of a force along z: 1.5 N lies about 1.7 nominal thresholds beyond
+    # the immediate check's (widened, ~0.67 N at rest), so its one interval counts over the
+    # 2 ms debounce and the flag rises; 0.6 N is under the immediate threshold and only
+    # 0.2 thresholds over the settled one: 1.4 ms of evidence, no flag; with the debounce
+    # at 0 it flags at once.
+    for force, debounce, expected in ((1.5, 0.002, True), (0.6, 0.002, False),
+                                      (0.6, 0.0, True)):
         detection = DetectionConfig(debounce_time=debounce)
         dynamics, pipeline, q, _ = _still_paper(
             paper_params, detection=detection, joint_state=JointStateConfig())
         start = 1.05
 
-        def blip(t, q, start=start):
+        def blip(t, q, start=start, force=force):
             if start <= t < start + 0.0015:
-                return np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+                return np.array([0.0, 0.0, force, 0.0, 0.0, 0.0])
             return np.zeros(6)
         results = _run(pipeline, dynamics, _still(q), 1.0, 1.1, extra=blip)
-        assert any(r.collision for r in results) is expected
+        assert sum(start <= r.stamp < start + 0.0015 for r in results) == 2
+        assert any(r.collision for r in results) is expected, (force, debounce)
 
 
 @pytest.mark.parametrize('joint_period', [0.002, 0.01])
 def test_one_sample_spike_never_flags_whatever_its_phase(paper_params, joint_period):
-    # Debounce 2 ms: a spike on one 1 kHz sample must not raise the flag, wherever it falls
-    # relative to the joint states (100 Hz joint states are within the timeout).
+    # A spike on one 1 kHz sample, a hundred thresholds high, must not raise the flag,
+    # wherever it falls relative to the joint states (100 Hz joint states are within the
+    # timeout).
     for phase in range(10):
         dynamics, pipeline, q, _ = _still_paper(paper_params)
         spike_at = 1.1 + 0.001 * phase + WRENCH_OFFSET
 
         def spike(t, q, spike_at=spike_at):
             if abs(t - spike_at) < 1e-6:
-                return np.array([0.0, 5.0, 0.0, 0.0, 0.0, 0.0])
+                return np.array([0.0, 50.0, 0.0, 0.0, 0.0, 0.0])
             return np.zeros(6)
         results = _run(pipeline, dynamics, _still(q), 1.0, 1.2, extra=spike,
                        joint_period=joint_period)
