@@ -26,17 +26,21 @@ import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = {'paper': REPO_ROOT / 'config' / 'paper_robot.yaml',
-           'six_dof': REPO_ROOT / 'config' / 'six_dof_arm.yaml'}
-ROBOT_LABELS = {'paper': '3-DOF paper robot', 'six_dof': '6-DOF arm (UR5e-like)'}
+           'six_dof': REPO_ROOT / 'config' / 'six_dof_arm.yaml',
+           'seven_dof': REPO_ROOT / 'config' / 'seven_dof_arm.yaml'}
+ROBOT_LABELS = {'paper': '3-DOF paper robot', 'six_dof': '6-DOF arm (UR5e-like)',
+                'seven_dof': '7-DOF arm (Panda-like)'}
 # A motion cycle for the 6-DOF arm: every joint moves (bang-bang, blended), as the seed's.
 SIX_DOF_CYCLE = MotionCycle(targets=(0.6, -0.5, 0.7, -0.6, 0.5, 0.8),
                             accelerations=(0.6, 0.4, 0.6, 1.0, 1.0, 1.2))
+SEVEN_DOF_CYCLE = MotionCycle(targets=(0.5, -0.4, 0.6, -0.7, 0.5, 0.8, -0.6),
+                              accelerations=(0.6, 0.4, 0.6, 0.8, 1.0, 1.0, 1.2))
 METHODS = ('least_squares', 'projection')
 
 
 @functools.lru_cache(maxsize=None)
 def params(robot: str) -> dict:
-    """Return the flat parameter dict of a shipped robot ('paper' or 'six_dof')."""
+    """Return the flat parameter dict of a shipped robot (a key of :data:`CONFIGS`)."""
     return load_params_file(CONFIGS[robot])
 
 
@@ -53,7 +57,8 @@ def dynamics(robot: str) -> RobotDynamics:
 
 def cycle(robot: str) -> MotionCycle:
     """Return the motion cycle used for a robot."""
-    return MotionCycle() if robot == 'paper' else SIX_DOF_CYCLE
+    return {'paper': MotionCycle(), 'six_dof': SIX_DOF_CYCLE,
+            'seven_dof': SEVEN_DOF_CYCLE}[robot]
 
 
 def pipeline_config(robot: str, method: str = 'least_squares') -> PipelineConfig:

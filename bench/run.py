@@ -1,24 +1,32 @@
 """
 Run the benchmarks and regenerate ``bench/REPORT.md`` and ``bench/figures/*.png``.
 
-``bash scripts/bench.sh [--quick] [--only accuracy|speed|dds] [--out DIR] [--jobs N]``
+``bash scripts/bench.sh [--quick] [--only accuracy|speed|dds] [--out DIR] [--jobs N]
+[--baseline REF]``
 
 Each part writes its section to ``DIR/sections/<part>.md`` (and its headline figures to
 ``<part>.json``); the report is then assembled from every section present, so
-``--only speed`` refreshes the speed section and keeps the last accuracy one (each section
-says when and by which command it was produced). The "Node over DDS" section comes from
-``bench/dds.py`` when that module exists: it is called as
+``--only speed`` refreshes the speed section and keeps the last accuracy and DDS ones (each
+section says when and by which command it was produced). The "Node over DDS" section comes
+from ``bench/dds.py`` when that module exists: it is called as
 ``bench.dds.run(out=DIR, figures=DIR / 'figures', facts=machine facts, quick=bool)`` and
 must return the section's markdown (a str).
+
+``--baseline REF`` checks out REF (a commit: today's code) in a temporary git worktree and
+has the speed and DDS parts measure it the same way in the same run, side by side.
 """
 
 import argparse
+from contextlib import contextmanager
 import importlib.util
 import json
 from pathlib import Path
 import re
+import subprocess
 import sys
+import tempfile
 import time
+from typing import Optional
 
 import matplotlib
 
@@ -37,15 +45,35 @@ def _section_header(part: str, facts: dict, seconds: float, reused: str = '') ->
             f'{facts["load"]}._\n')
 
 
+@contextmanager
+def _baseline_tree(ref: Optional[str]):
+    """Yield {'tree': path, 'ref': label} of a temporary worktree of ``ref`` (None: none)."""
+    if not ref:
+        yield None
+        return
+    root = common.REPO_ROOT
+    commit = subprocess.run(['git', '-C', str(root), 'rev-parse', '--short', ref], check=True,
+                            capture_output=True, text=True).stdout.strip()
+    with tempfile.TemporaryDirectory(prefix='bench_baseline_') as tmp:
+        tree = Path(tmp) / 'tree'
+        subprocess.run(['git', '-C', str(root), 'worktree', 'add', '--detach', str(tree),
+                        commit], check=True, capture_output=True)
+        try:
+            yield {'tree': str(tree), 'ref': f'{ref} ({commit})' if ref != commit else commit}
+        finally:
+            subprocess.run(['git', '-C', str(root), 'worktree', 'remove', '--force',
+                            str(tree)], check=False, capture_output=True)
+
+
 def _run_part(part: str, out: Path, figures: Path, facts: dict, quick: bool, jobs: int,
-              reuse: bool = False):
+              reuse: bool = False, baseline: Optional[dict] = None):
     started = time.perf_counter()
     if part == 'accuracy':
         from . import accuracy
         result = accuracy.run(out, figures, facts, quick=quick, jobs=jobs, reuse=reuse)
     else:
         from . import speed
-        result = speed.run(out, figures, facts, quick=quick)
+        result = speed.run(out, figures, facts, quick=quick, baseline=baseline)
     seconds = time.perf_counter() - started
     sections = out / 'sections'
     sections.mkdir(parents=True, exist_ok=True)
@@ -65,12 +93,13 @@ def _run_part(part: str, out: Path, figures: Path, facts: dict, quick: bool, job
     return seconds
 
 
-def _dds_section(out: Path, figures: Path, facts: dict, quick: bool) -> str:
+def _dds_section(out: Path, figures: Path, facts: dict, quick: bool,
+                 baseline: Optional[dict] = None) -> str:
     if importlib.util.find_spec('bench.dds') is None:
         return 'Not run: `bench/dds.py` does not exist yet.\n'
     from . import dds  # noqa: I100 (optional module)
     try:
-        return dds.run(out=out, figures=figures, facts=facts, quick=quick)
+        return dds.run(out=out, figures=figures, facts=facts, quick=quick, baseline=baseline)
     except Exception as exc:  # the rest of the report is still worth writing
         return f'Not run: `bench.dds.run` failed: {exc!r}\n'
 
@@ -98,6 +127,8 @@ def _closing(headlines: dict) -> str:
     speed = headlines.get('speed')
     if speed:
         for robot, h in speed['headline'].items():
+            if robot == 'baseline':  # today's code, quoted in its own section
+                continue
             lines.append(
                 f'- Core alone, {common.ROBOT_LABELS[robot]}: per 1 kHz wrench sample (incl. '
                 f"½ joint state) median {common.fmt(h['free']['per_sample_median'], 0)} µs / "
@@ -159,13 +190,17 @@ def main(argv=None) -> int:
     parser.add_argument('--quick', action='store_true',
                         help='a tiny case (few samples, one push, 1-2 sweep points)')
     parser.add_argument('--only', choices=PARTS + ('dds',),
-                        help='run one part only (the DDS section runs every time)')
+                        help='run one part only (accuracy or speed alone keep the last DDS '
+                             'section)')
     parser.add_argument('--out', type=Path, default=Path(__file__).resolve().parent,
                         help='report directory (default: bench/)')
     parser.add_argument('--jobs', type=int, default=None,
                         help='worker processes for the accuracy part (default: 2, quick: 1)')
     parser.add_argument('--reuse', action='store_true',
                         help='accuracy: rebuild the section from the last raw results')
+    parser.add_argument('--baseline', default=None, metavar='REF',
+                        help="speed and DDS: also measure commit REF (today's code) "
+                             'in a temporary git worktree, side by side')
     args = parser.parse_args(argv)
     jobs = args.jobs if args.jobs is not None else (1 if args.quick else 2)
     out = args.out.resolve()
@@ -173,9 +208,16 @@ def main(argv=None) -> int:
     figures.mkdir(parents=True, exist_ok=True)
     facts = common.machine()
     started = time.perf_counter()
-    for part in PARTS if args.only is None else (p for p in PARTS if p == args.only):
-        _run_part(part, out, figures, facts, args.quick, jobs, args.reuse)
-    dds_markdown = _dds_section(out, figures, facts, args.quick)
+    with _baseline_tree(args.baseline) as baseline:
+        for part in PARTS if args.only is None else (p for p in PARTS if p == args.only):
+            _run_part(part, out, figures, facts, args.quick, jobs, args.reuse, baseline)
+        saved = out / 'sections' / 'dds.md'
+        if args.only in PARTS and saved.exists():
+            dds_markdown = saved.read_text(encoding='utf-8')  # kept from the last DDS run
+        else:
+            dds_markdown = _dds_section(out, figures, facts, args.quick, baseline)
+            (out / 'sections').mkdir(parents=True, exist_ok=True)
+            saved.write_text(dds_markdown, encoding='utf-8')
     report = assemble(out, facts, args.quick, dds_markdown)
     missing = _missing_figures(report)
     if missing:

@@ -14,8 +14,13 @@ import cProfile
 import functools
 import importlib.util
 import io
+import json
+from pathlib import Path
 import pstats
+import subprocess
+import sys
 import time
+from typing import Optional
 
 from collision_detector.pipeline import Pipeline
 from collision_detector.sim.cell import CellConfig, SimulatedCell, surface_push, TABLE2_FORCES
@@ -26,7 +31,9 @@ from . import common
 
 PINOCCHIO_METHODS = ('sensor_wrench', 'acceleration_map', 'sensor_M_links')
 # Where the timing push goes: (link, skeleton segment, direction); onset and duration below.
-PUSHES = {'paper': (2, 1, TABLE2_FORCES[4]), 'six_dof': (2, 1, TABLE2_FORCES[1])}
+PUSHES = {'paper': (2, 1, TABLE2_FORCES[4]), 'six_dof': (2, 1, TABLE2_FORCES[1]),
+          'seven_dof': (4, 1, TABLE2_FORCES[1])}
+ROBOTS = ('paper', 'six_dof', 'seven_dof')
 FULL = {'free': 1.0, 'push': 1.2, 'repeats': 3, 'micro': 5000}
 QUICK = {'free': 0.15, 'push': 0.1, 'repeats': 1, 'micro': 50}
 
@@ -198,7 +205,7 @@ def _fig(results, micro, facts, path, settings):
     for robot in results:
         for phase in ('free', 'collision'):
             entry = results[robot][phase]
-            labels.append(f"{'3-DOF' if robot == 'paper' else '6-DOF'}\n{phase}")
+            labels.append(f'{common.dynamics(robot).n}-DOF\n{phase}')
             total = entry['per_sample_median']
             pin_part.append(total * entry['pinocchio_share'])
             py_part.append(total * (1 - entry['pinocchio_share']))
@@ -214,13 +221,14 @@ def _fig(results, micro, facts, path, settings):
     ax1.legend(fontsize=7)
     ax1.grid(True, axis='y', alpha=0.3)
     names = list(next(iter(micro.values()))['timings'])[:5]
-    width = 0.38
+    width = 0.8 / len(micro)
     for k, robot in enumerate(micro):
         values = [micro[robot]['timings'][name]['median'] for name in names]
         errors = [micro[robot]['timings'][name]['p99'] - v for name, v in zip(names, values)]
-        ax2.bar(np.arange(len(names)) + (k - 0.5) * width, values, width, yerr=[
+        ax2.bar(np.arange(len(names)) + (k - 0.5 * (len(micro) - 1)) * width, values, width,
+                yerr=[
             [0] * len(values), errors], capsize=2,
-            label=f"{'3-DOF' if robot == 'paper' else '6-DOF'} (median, bar to p99)")
+            label=f'{common.dynamics(robot).n}-DOF (median, bar to p99)')
     ax2.set_xticks(np.arange(len(names)))
     ax2.set_xticklabels(['Pinocchio\nsensor_wrench', 'pin.rnea\nalone', 'seed numpy\nas is',
                          'seed numpy\nunpacked once', 'seed numpy\ninline cross'], fontsize=7)
@@ -235,48 +243,116 @@ def _fig(results, micro, facts, path, settings):
     plt.close(fig)
 
 
-def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1) -> dict:
+def core(robot: str, plan: dict) -> dict:
+    """Time the core on one robot: per phase, wrench and joint-state call statistics."""
+    events, _ = _events(robot, plan)
+    runs = [_timed_pass(robot, events, wrap=False) for _ in range(plan['repeats'])]
+    wrapped = [_timed_pass(robot, events, wrap=True) for _ in range(plan['repeats'])]
+    result = {}
+    for phase in ('free', 'collision'):
+        wrench = sum((times[(phase, 'wrench')] for times, _ in runs), [])
+        joint = sum((times[(phase, 'joint_state')] for times, _ in runs), [])
+        w, j = _stats(wrench), _stats(joint)
+        # Pinocchio share from the wrapped passes: its time over all calls' time.
+        total_wrapped = sum(sum(times[(phase, 'wrench')]) + sum(times[(phase, 'joint_state')])
+                            for times, _ in wrapped)
+        in_pin = {name: sum(ns[phase][name] for _, ns in wrapped)
+                  for name in PINOCCHIO_METHODS}
+        share = sum(in_pin.values()) / max(total_wrapped, 1)
+        ratio = 500.0 / 1000.0
+        mean_js = j['mean'] if j['count'] else 0.0
+        result[phase] = {
+            'wrench': w, 'joint_state': j, 'pinocchio_share': share,
+            'method_share': {k: v / max(total_wrapped, 1) for k, v in in_pin.items()},
+            'per_sample_median': w['median'] + ratio * j['median'],
+            'per_sample_p99': w['p99'] + ratio * j['p99'],
+            'throughput': (1.0 - 500.0 * mean_js * 1e-6) / (w['mean'] * 1e-6)}
+    return result
+
+
+# Run in a subprocess with another tree's collision_detector (the baseline) imported first:
+# its submodules then load from that tree, the benchmark's own code from this one.
+_BASELINE_SCRIPT = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import collision_detector
+sys.path[0] = sys.argv[2]
+from bench import speed
+print(json.dumps({robot: speed.core(robot, json.loads(sys.argv[3]))
+                  for robot in json.loads(sys.argv[4])}))
+"""
+
+
+def baseline_core(tree: Path, plan: dict, robots) -> dict:
+    """Run :func:`core` on the code of another source tree (a worktree of today's code)."""
+    output = subprocess.run(
+        [sys.executable, '-c', _BASELINE_SCRIPT, str(tree), str(common.REPO_ROOT),
+         json.dumps(plan), json.dumps(list(robots))],
+        check=True, capture_output=True, text=True).stdout
+    return json.loads(output.strip().splitlines()[-1])
+
+
+def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
+        baseline: Optional[dict] = None) -> dict:
     """
     Run the speed benchmarks (single process: timings must not share the cores).
 
-    Returns a dict with the ``markdown`` section and the ``headline`` figures.
+    ``baseline`` ({'tree': path, 'ref': label}) also times another tree's core the same
+    way, right after this one's, for the side-by-side table. Returns a dict with the
+    ``markdown`` section and the ``headline`` figures.
     """
     plan = QUICK if quick else FULL
     results, micro, profiles = {}, {}, {}
-    for robot in ('paper', 'six_dof'):
-        events, push = _events(robot, plan)
-        runs = [_timed_pass(robot, events, wrap=False) for _ in range(plan['repeats'])]
-        wrapped = [_timed_pass(robot, events, wrap=True) for _ in range(plan['repeats'])]
-        results[robot] = {}
-        for phase in ('free', 'collision'):
-            wrench = sum((times[(phase, 'wrench')] for times, _ in runs), [])
-            joint = sum((times[(phase, 'joint_state')] for times, _ in runs), [])
-            w, j = _stats(wrench), _stats(joint)
-            # Pinocchio share from the wrapped passes: its time over all calls' time.
-            total_wrapped = sum(sum(times[(phase, 'wrench')]) + sum(times[(phase,
-                                                                           'joint_state')])
-                                for times, _ in wrapped)
-            in_pin = {name: sum(ns[phase][name] for _, ns in wrapped)
-                      for name in PINOCCHIO_METHODS}
-            share = sum(in_pin.values()) / max(total_wrapped, 1)
-            ratio = 500.0 / 1000.0
-            per_sample = w['median'] + ratio * j['median']
-            per_sample_p99 = w['p99'] + ratio * j['p99']
-            mean_js = j['mean'] if j['count'] else 0.0
-            throughput = (1.0 - 500.0 * mean_js * 1e-6) / (w['mean'] * 1e-6)
-            results[robot][phase] = {
-                'wrench': w, 'joint_state': j, 'pinocchio_share': share,
-                'method_share': {k: v / max(total_wrapped, 1) for k, v in in_pin.items()},
-                'per_sample_median': per_sample, 'per_sample_p99': per_sample_p99,
-                'throughput': throughput}
+    for robot in ROBOTS:
+        results[robot] = core(robot, plan)
         micro[robot] = _micro(robot, plan['micro'])
+        events, _ = _events(robot, plan)
         profiles[robot] = _profile(robot, events)
+    before = None
+    if baseline is not None:
+        before = baseline_core(Path(baseline['tree']), plan, ROBOTS)
     settings = (f"events: {plan['free']} s free motion then a {plan['push']} s push while "
                 f"moving, 1 kHz wrench / 500 Hz joint states, x{plan['repeats']}; "
                 f"{plan['micro']} random states for the compensation")
     _fig(results, micro, facts, figures / 'speed.png', settings)
-    return {'markdown': _markdown(results, micro, profiles, plan, settings),
-            'headline': _headline(results, micro)}
+    markdown = _markdown(results, micro, profiles, plan, settings)
+    if before is not None:
+        markdown = _side_by_side(results, before, baseline['ref']) + '\n' + markdown
+    headline = _headline(results, micro)
+    if before is not None:
+        headline['baseline'] = {'ref': baseline['ref'], 'results': before}
+    return {'markdown': markdown, 'headline': headline}
+
+
+def _side_by_side(after: dict, before: dict, ref: str) -> str:
+    """The goal rows: per sample and sustained rate, today's code and this, per DOF."""
+    md = ['## Speed: the core, side by side with today\'s code\n',
+          f'Both timed in the same run, the same events, one after the other: "today" is '
+          f'`{ref}` (a git worktree of it, its `collision_detector` imported by this '
+          'benchmark), "now" this tree. Per sample = `Pipeline.process` + ½ '
+          '`add_joint_state` (1 kHz wrench, 500 Hz joint states). Goals: ≤ 40 µs median '
+          'free, ≤ 60 µs colliding, p99 ≤ 150 µs.\n']
+    rows = []
+    for robot in after:
+        n = common.dynamics(robot).n
+        for phase in ('free', 'collision'):
+            cells = [common.ROBOT_LABELS[robot], n, phase]
+            for side in (before.get(robot), after[robot]):
+                if side is None:
+                    cells += ['–'] * 4
+                    continue
+                entry = side[phase]
+                cells += [common.fmt(entry['per_sample_median'], 1),
+                          common.fmt(entry['per_sample_p99'], 1),
+                          common.fmt(entry['wrench']['median'], 1),
+                          f"{entry['throughput'] / 1e3:.1f} kHz"]
+            rows.append(cells)
+    md.append(common.md_table(
+        ['robot', 'DOF', 'phase', 'today: per sample median (µs)', 'today: p99 (µs)',
+         'today: process median (µs)', 'today: max rate, one core',
+         'now: per sample median (µs)', 'now: p99 (µs)', 'now: process median (µs)',
+         'now: max rate, one core'], rows))
+    return '\n'.join(md) + '\n'
 
 
 def _headline(results, micro) -> dict:
@@ -310,7 +386,8 @@ def _markdown(results, micro, profiles, plan, settings) -> str:
           'dynamics run once per joint state (`prediction.py`) and wrenches interpolate, a '
           'wrench sample alone is cheap and the joint state carries the Pinocchio calls. '
           '"collision": while the flag is up (the localizer is fed every settled sample '
-          'and estimates once per joint state). The throughput is the wrench rate one core '
+          'and estimates at most every `localization.estimate_period`, 10 ms of stamps). '
+          'The throughput is the wrench rate one core '
           'sustains with 500 Hz joint states: (1 − 500 Hz × mean joint-state time) / mean '
           'wrench time (means, not medians: a sustained rate pays every slow call).\n']
     rows = []

@@ -98,8 +98,9 @@ def judge(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndarray,
 
     """
     magnitude = np.abs(compensated)
-    return (float(((magnitude - thresholds) / nominal).max()),
-            bool((magnitude < release_ratio * thresholds).all()))
+    # Python's max over six floats costs half of numpy's reductions on so small arrays.
+    return (max(((magnitude - thresholds) / nominal).tolist()),
+            max((magnitude / thresholds).tolist()) < release_ratio)
 
 
 class _Stream:

@@ -23,7 +23,6 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from .model.geometry import skew
 
 
 @dataclass(frozen=True)
@@ -51,6 +50,11 @@ class LocalizationConfig:
         the distance to the skeleton.
     max_frames : int
         Frames kept by the projection method (bounded memory).
+    estimate_period : float
+        s of sample stamps between two estimates during a contact (the first comes at
+        once). Frames are accumulated every sample; solving them costs far more than adding
+        one, and a point fixed to its link moves with the link's pose, which is applied at
+        every joint state, so 100 estimates per second bound the cost at any sensor rate.
 
     """
 
@@ -61,6 +65,7 @@ class LocalizationConfig:
     link_margin: float = 0.1
     residual_tolerance: float = 1.5
     max_frames: int = 4000
+    estimate_period: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -102,6 +107,13 @@ class ContactEstimate:
     well_conditioned: bool
     distance_to_link: float
     frames: int
+
+
+_DIAGONAL = np.arange(3)
+# ε_ijk: (a × b)_i = ε_ijk a_j b_k, for cross products of stacked vectors.
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]] = 1.0
+_LEVI_CIVITA[[0, 1, 2], [2, 0, 1], [1, 2, 0]] = -1.0
 
 
 def line_of_action(force: np.ndarray, moment: np.ndarray) -> np.ndarray:
@@ -276,34 +288,79 @@ class LeastSquaresLocalizer:
         self._frames = 0
         self._first_stamp = math.nan
         self._duration = 0.0
-        self._last: Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]] = None
+        self._last: Optional[Tuple[np.ndarray, np.ndarray]] = None
+        self._buffer = np.empty((self.BUFFER, 6))
+        self._buffered = 0
+        self._starts: list = []
+        self._poses: list = []
+
+    # Frames buffered before they are folded into the normal equations (bounded memory).
+    BUFFER = 256
 
     def add(self, stamp: float, wrench: np.ndarray, sensor_M_links: np.ndarray):
-        """Add one frame: stamp (s), compensated (6,) wrench, (links, 4, 4) link poses."""
+        """
+        Add one frame: stamp (s), compensated (6,) wrench, (links, 4, 4) link poses.
+
+        Only buffered here; frames are folded into the normal equations together (at the
+        next estimate, or when the buffer is full), those sharing one poses array (the
+        samples between two joint states) as one group.
+        """
         if math.isnan(self._first_stamp):
             self._first_stamp = stamp
         self._duration = stamp - self._first_stamp
-        force, moment = wrench[:3], wrench[3:]
-        rotations, translations = sensor_M_links[:, :3, :3], sensor_M_links[:, :3, 3]
-        transposed = rotations.transpose(0, 2, 1)
-        # A_kᵀA_k = Rᵀ (|F|² I - F Fᵀ) R and A_kᵀb_k = Rᵀ (F × b_k), with b_k = M - t × F;
-        # cross products as matrix products ([F]× v = F × v): np.cross costs far more here.
-        cross = skew(force)
-        gram = float(force @ force) * np.eye(3) - np.outer(force, force)
-        rhs = moment + translations @ cross.T
-        self._normal += transposed @ (gram @ rotations)
-        self._rhs += (transposed @ (rhs @ cross.T)[:, :, None])[:, :, 0]
-        self._b2 += (rhs * rhs).sum(axis=1)
+        if self._buffered == self.BUFFER:
+            self._fold()
+        if not self._poses or sensor_M_links is not self._poses[-1]:
+            self._starts.append(self._buffered)
+            self._poses.append(sensor_M_links)
+        row = self._buffer[self._buffered]
+        row[:] = wrench
+        self._buffered += 1
         self._frames += 1
-        self._last = (force, moment, sensor_M_links)
+        self._last = (row.copy(), sensor_M_links)
+
+    def _fold(self):
+        """
+        Fold the buffered frames into the per-link normal equations.
+
+        For frames k sharing the link poses (R, t): Σ A_kᵀA_k = Rᵀ G R, Σ A_kᵀb_k =
+        Rᵀ (C - G t) and Σ |b_k|² = S - 2 t·C + tᵀ G t, with G = Σ (|F_k|² I - F_k F_kᵀ),
+        C = Σ F_k × M_k and S = Σ |M_k|² (since F × (t × F) = G t, M·(t × F) = t·(F × M)
+        and |t × F|² = tᵀ (|F|² I - F Fᵀ) t): per frame only those sums, per group and link
+        the products with the poses.
+        """
+        count = self._buffered
+        if count == 0:
+            return
+        wrenches = self._buffer[:count]
+        force, moment = wrenches[:, :3], wrenches[:, 3:]
+        starts = np.array(self._starts)
+        gram = -force[:, :, None] * force[:, None, :]
+        gram[:, _DIAGONAL, _DIAGONAL] += np.einsum('ki,ki->k', force, force)[:, None]
+        gram = np.add.reduceat(gram, starts, axis=0)
+        cross = np.add.reduceat(np.einsum('ijk,mj,mk->mi', _LEVI_CIVITA, force, moment),
+                                starts, axis=0)
+        squares = np.add.reduceat(np.einsum('ki,ki->k', moment, moment), starts)
+        poses = np.array(self._poses)
+        rotations, translations = poses[..., :3, :3], poses[..., :3, 3]
+        gram_t = np.einsum('gij,glj->gli', gram, translations)
+        self._normal += (rotations.transpose(0, 1, 3, 2) @ (gram[:, None] @ rotations)).sum(0)
+        self._rhs += np.einsum('glji,glj->li', rotations, cross[:, None, :] - gram_t)
+        self._b2 += (squares[:, None] - 2.0 * np.einsum('gli,gi->gl', translations, cross)
+                     + np.einsum('gli,gli->gl', translations, gram_t)).sum(0)
+        self._buffered = 0
+        self._starts.clear()
+        self._poses.clear()
 
     def estimate(self) -> Optional[ContactEstimate]:
         """Estimate the contact from the frames so far (None before a frame with a force)."""
         if self._last is None:
             return None
-        force, moment, poses = self._last
+        wrench, poses = self._last
+        force = wrench[:3]
         if float(force @ force) < 1e-12:
             return None
+        self._fold()
         config = self.config
         values, vectors = np.linalg.eigh(self._normal)
         frames = self._frames

@@ -9,6 +9,7 @@ little later instead of never), and feed the localizer: it sees only settled sam
 
 from collections import deque
 from dataclasses import replace
+import math
 from typing import Optional
 
 import numpy as np
@@ -54,7 +55,7 @@ class SettledStage:
         self.calm = True
         self._localizing = False
         self._estimate: Optional[ContactEstimate] = None
-        self._estimated_version = -1
+        self._estimated_at = -math.inf
         self._placed: tuple = (None, -1, None)
 
     def add(self, stamp: float, wrench: np.ndarray):
@@ -64,7 +65,7 @@ class SettledStage:
     def run(self, bias: np.ndarray, thresholds: np.ndarray, release_ratio: float):
         """Judge the queued samples the settled predictions now cover; feed the localizer."""
         predictor, pending = self._predictor, self._pending
-        added = False
+        added = None
         while pending and pending[0][0] <= predictor.settled_until:
             stamp, wrench = pending.popleft()
             settled = predictor.settled(stamp)
@@ -81,12 +82,13 @@ class SettledStage:
                 self._localizing = True
             if self._localizing:
                 self.localizer.add(stamp, compensated, predictor.poses(nearest))
-                added = True
-        version = predictor.version
-        if added and version != self._estimated_version:
-            # Once per joint state is often enough: the point moves with the joints.
+                added = stamp
+        if added is not None and (self._estimate is None or added >= self._estimated_at
+                                  + self.localizer.config.estimate_period - 1e-9):
+            # At a bounded rate: the point is fixed to its link, and contact() moves it
+            # with the link at every joint state.
             self._estimate = self.localizer.estimate()
-            self._estimated_version = version
+            self._estimated_at = added
 
     def end_contact(self):
         """Drop the estimate once the collision is over and the settled stream calm."""
