@@ -325,8 +325,8 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
 
 
 def _side_by_side(after: dict, before: dict, ref: str) -> str:
-    """The goal rows: per sample and sustained rate, today's code and this, per DOF."""
-    md = ['## Speed: the core, side by side with today\'s code\n',
+    """Return the goal rows: per sample and max rate, today's code and this, per DOF."""
+    md = ["## Speed: the core, side by side with today's code\n",
           f'Both timed in the same run, the same events, one after the other: "today" is '
           f'`{ref}` (a git worktree of it, its `collision_detector` imported by this '
           'benchmark), "now" this tree. Per sample = `Pipeline.process` + ½ '

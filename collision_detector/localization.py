@@ -24,7 +24,6 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 
-
 @dataclass(frozen=True)
 class LocalizationConfig:
     """
