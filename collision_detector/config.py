@@ -13,6 +13,7 @@ parameters: they are the defaults of the core's config dataclasses, each explain
 
 from dataclasses import dataclass
 import math
+from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
@@ -20,9 +21,12 @@ import numpy as np
 from .detection import DetectionConfig
 from .joint_state import JointStateConfig
 from .localization import LocalizationConfig
-from .model.description import description_from_params, payload_from_params
+from .model import dh
+from .model.description import description_from_params, payload_from_params, read_links
 from .model.description import RigidBody, RobotDescription
 from .model.description import STANDARD_GRAVITY
+from .model.robot import expressed_in, RobotModel
+from .model.urdf import robot_model_from_urdf
 from .model.validation import given, ParameterError, read_bool, read_int, read_number
 from .model.validation import load_params_file, read_string, read_vector
 from .pipeline import LOCALIZERS, PipelineConfig
@@ -69,7 +73,18 @@ _INF = math.inf
 _DETECTION, _JOINT_STATE, _PIPELINE = DetectionConfig(), JointStateConfig(), PipelineConfig()
 SPECS: Tuple[Spec, ...] = (
     # The robot model (read-only: the dynamic model is built from it once).
-    Spec('joint_names', STRING_ARRAY, None, 'the n moving joints, base to tip', True),
+    Spec('model.source', STRING, 'dh',
+         "where the robot model comes from: 'dh' (the D-H parameters) or 'urdf'", True),
+    Spec('model.urdf_file', STRING, '',
+         "with 'urdf': path of the URDF file (xacro expanded; package://pkg/... resolved in "
+         "the package's share directory); empty: read from the robot_description topic",
+         True),
+    Spec('model.sensor_link', STRING, '',
+         "with 'urdf': the link whose frame is the sensor's; every link below it loads it",
+         True),
+    Spec('joint_names', STRING_ARRAY, None,
+         "the n moving joints, base to tip; with 'urdf' optional (default: every movable "
+         'joint below model.sensor_link that is no mimic joint, depth-first)', True),
     Spec('dh.convention', STRING, 'modified',
          "D-H convention: 'modified' (Craig) or 'standard'", True),
     Spec('dh.a', DOUBLE_ARRAY, None, 'D-H link lengths a, m (n values)', True),
@@ -109,8 +124,12 @@ SPECS: Tuple[Spec, ...] = (
     # The payload (changeable at run time).
     Spec('payload.mass', DOUBLE, 0.0,
          'tool and workpiece carried by the last moving link, kg', at_least=0.0, at_most=_INF),
+    Spec('payload.frame', STRING, '',
+         "with 'urdf': the link fixed to the last moving link that payload.com and "
+         "payload.inertia are given in (e.g. tool0); empty: the last moving link's frame. "
+         "With 'dh' always the last link's D-H frame"),
     Spec('payload.com', DOUBLE_ARRAY, [0.0, 0.0, 0.0],
-         "the payload's centre of mass in the last link's frame, m (3 values)"),
+         "the payload's centre of mass in payload.frame, m (3 values)"),
     Spec('payload.inertia', DOUBLE_ARRAY, [0.0] * 6,
          "the payload's inertia about its centre of mass, that frame's axes, kg m^2 "
          '(ixx, ixy, ixz, iyy, iyz, izz; zeros: a point mass)'),
@@ -160,11 +179,14 @@ SPECS: Tuple[Spec, ...] = (
 SPEC_BY_NAME: Dict[str, Spec] = {spec.name: spec for spec in SPECS}
 REQUIRED = ('joint_names', 'dh.a', 'dh.alpha', 'dh.d', 'links.mass', 'links.com',
             'links.inertia')
-PAYLOAD = ('payload.mass', 'payload.com', 'payload.inertia')
+PAYLOAD = ('payload.mass', 'payload.frame', 'payload.com', 'payload.inertia')
+SOURCES = ('dh', 'urdf')
 # What the robot description is read from.
 MODEL = ('joint_names', 'dh.convention', 'dh.a', 'dh.alpha', 'dh.d', 'dh.theta_offset',
          'links.mass', 'links.com', 'links.inertia', 'base.mass', 'base.com', 'gravity',
-         'sensor.position', 'sensor.rpy', 'skeleton.tip', 'skeleton.radius') + PAYLOAD
+         'sensor.position', 'sensor.rpy', 'skeleton.tip', 'skeleton.radius', 'payload.mass',
+         'payload.com', 'payload.inertia')
+LINKS = ('links.mass', 'links.com', 'links.inertia')
 
 
 def with_defaults(params: Mapping[str, Any]) -> Dict[str, Any]:
@@ -175,7 +197,7 @@ def with_defaults(params: Mapping[str, Any]) -> Dict[str, Any]:
 
 def read_description(params: Mapping[str, Any]) -> RobotDescription:
     """
-    Read and validate the robot model parameters (payload included).
+    Read and validate the D-H robot model parameters (payload included).
 
     Raises
     ------
@@ -188,6 +210,111 @@ def read_description(params: Mapping[str, Any]) -> RobotDescription:
             raise ParameterError(name, 'is missing (or an empty list)')
     return description_from_params({name: params[name] for name in MODEL
                                     if given(params, name)})
+
+
+def model_source(params: Mapping[str, Any]) -> str:
+    """Return ``model.source`` (``'dh'`` or ``'urdf'``), validated."""
+    return read_string(with_defaults(params), 'model.source', choices=SOURCES)
+
+
+def urdf_from_topic(params: Mapping[str, Any]) -> bool:
+    """Whether the URDF is to be read from the ``robot_description`` topic."""
+    return model_source(params) == 'urdf' and not read_string(with_defaults(params),
+                                                              'model.urdf_file')
+
+
+def read_robot_model(params: Mapping[str, Any], robot_description: Optional[str] = None
+                     ) -> RobotModel:
+    """
+    Read and validate the robot model parameters and build the model, from either source.
+
+    Parameters
+    ----------
+    params : mapping
+        Parameter name to value.
+    robot_description : str, optional
+        The URDF received on the ``robot_description`` topic, used with ``model.source``
+        ``urdf`` and an empty ``model.urdf_file``.
+
+    Raises
+    ------
+    ParameterError
+        Naming the first missing or invalid parameter.
+
+    """
+    current = with_defaults(params)
+    frame = read_string(current, 'payload.frame')
+    if model_source(params) == 'dh':
+        if frame:
+            raise ParameterError('payload.frame', "is only used with model.source 'urdf' "
+                                 "(with 'dh' the payload is in the last link's D-H frame)")
+        return dh.robot_model(read_description(params))
+    sensor_link = read_string(current, 'model.sensor_link')
+    if not sensor_link:
+        raise ParameterError('model.sensor_link', "is required with model.source 'urdf'")
+    path = read_string(current, 'model.urdf_file')
+    source = 'model.urdf_file'
+    if path:
+        xml = read_urdf_file(path)
+    elif robot_description is None:
+        raise ParameterError('model.urdf_file', 'is empty and no URDF arrived on the '
+                                                'robot_description topic')
+    else:
+        xml = robot_description
+        source = 'robot_description'
+    names = current.get('joint_names')
+    if names is not None and (isinstance(names, (str, bytes)) or not all(
+            isinstance(x, str) and x for x in names)):
+        raise ParameterError('joint_names', f'must be a list of names, got {names!r}')
+    options = {'joint_names': names, 'gravity': read_vector(current, 'gravity', 3),
+               'payload': payload_from_params(current), 'payload_frame': frame,
+               'source': source}
+    robot = robot_model_from_urdf(xml, sensor_link, **options)
+    # What replaces the URDF's values has one entry per followed joint: known only now.
+    n = robot.n
+    replaced = {}
+    if any(given(current, name) for name in LINKS):
+        replaced['links'] = read_links(current, n)
+    if given(current, 'skeleton.radius'):
+        replaced['radii'] = read_vector(current, 'skeleton.radius', n + 1, non_negative=True)
+    if given(current, 'skeleton.tip'):
+        replaced['tip'] = read_vector(current, 'skeleton.tip', 3)
+    return robot_model_from_urdf(xml, sensor_link, **options, **replaced) if replaced \
+        else robot
+
+
+def read_urdf_file(path: str) -> str:
+    """
+    Read a URDF file; ``package://<package>/<path>`` is in that package's share directory.
+
+    This package's own files are taken from the source tree when run from it.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``model.urdf_file``: the file cannot be read.
+
+    """
+    resolved = Path(path)
+    if path.startswith('package://'):
+        package, _, relative = path[len('package://'):].partition('/')
+        source_tree = Path(__file__).resolve().parents[1]
+        if package == 'collision_detector' and (source_tree / relative).exists():
+            resolved = source_tree / relative
+        else:
+            try:
+                from ament_index_python.packages import get_package_share_directory
+                resolved = Path(get_package_share_directory(package)) / relative
+            except (ImportError, LookupError, ValueError) as error:
+                raise ParameterError('model.urdf_file', f'{path!r}: package {package!r} not '
+                                     f'found ({type(error).__name__})') from None
+    try:
+        return resolved.read_text(encoding='utf-8')
+    except OSError as error:
+        raise ParameterError('model.urdf_file', f'{path!r} cannot be read: '
+                                                f'{error.strerror}') from None
+    except UnicodeDecodeError:
+        raise ParameterError('model.urdf_file', f'{path!r} is not a text file') from None
 
 
 def read_pipeline_config(params: Mapping[str, Any]) -> PipelineConfig:
@@ -244,11 +371,39 @@ def read_params_file(path) -> Dict[str, Any]:
 
     """
     params = load_params_file(path)
-    read_description(params)
+    if not urdf_from_topic(params):
+        read_robot_model(params)
     read_pipeline_config(params)
     return params
 
 
-def read_payload(params: Mapping[str, Any]) -> RigidBody:
-    """Read and validate ``payload.*`` (see :func:`~.model.description.payload_from_params`)."""
-    return payload_from_params(with_defaults(params))
+def read_payload(params: Mapping[str, Any], robot: Optional[RobotModel] = None
+                 ) -> RigidBody:
+    """
+    Read and validate ``payload.*`` for a robot.
+
+    Returns
+    -------
+    RigidBody
+        The payload in the last link's ``links.*`` frame (what
+        :meth:`~.model.dynamics.RobotDynamics.set_payload` takes): kg, m, kg m^2. Without
+        ``robot``, only the values are checked and the payload is returned in its frame.
+
+    Raises
+    ------
+    ParameterError
+        An invalid value (see :func:`~.model.description.payload_from_params`), or a
+        ``payload.frame`` that is not fixed to the last moving link.
+
+    """
+    current = with_defaults(params)
+    frame = read_string(current, 'payload.frame')
+    payload = payload_from_params(current)
+    if robot is None:
+        return payload
+    frames = robot.payload_frames
+    if frame not in frames:
+        known = ', '.join(sorted(name for name in frames if name))
+        raise ParameterError('payload.frame', f'{frame!r} is not a frame fixed to the last '
+                                              f'moving link (those are: {known or "none"})')
+    return expressed_in(payload, frames[frame])

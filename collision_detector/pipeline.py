@@ -168,8 +168,13 @@ class Pipeline:
         self.tare.samples = config.tare_samples
 
     def set_payload(self, payload: RigidBody):
-        """Carry ``payload`` (last link's frame) from the next joint state on."""
-        self.dynamics.set_payload(payload)
+        """
+        Carry ``payload`` (last link's frame) on every sample after the last one judged.
+
+        Also while a collision is active (its state is kept); a sample still waiting for
+        its settled prediction is judged with the payload it was measured with.
+        """
+        self.predictor.set_payload(payload, self._last_stamp)
 
     def reset(self):
         """Forget all time-dependent state (time jumped back); keep the bias."""

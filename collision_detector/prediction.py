@@ -15,6 +15,12 @@ Two predictions are kept, as :mod:`joint_state` explains:
   state.
 * ``settled``: at each joint-state stamp once joint states reach ``lookahead`` past it, from
   the centred q̈ estimate; interpolated between the two around a wrench stamp.
+
+A payload set at run time applies to the wrench samples stamped after the last one judged
+before the change: the buffered predictions are moved to the new payload at once (the load
+is linear in the payload's parameters, and each prediction keeps that linear map), and a
+sample stamped before the change, still waiting for its settled prediction, is judged with
+the payload it was measured with.
 """
 
 from collections import deque
@@ -24,6 +30,7 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from .joint_state import JointStateBuffer, JointStateConfig
+from .model.description import RigidBody
 from .model.dynamics import RobotDynamics
 
 
@@ -42,6 +49,9 @@ class Prediction:
         (6,) threshold widening for the q̈ uncertainty, N and N m.
     q : numpy.ndarray
         (n,) joint positions, rad.
+    payload_map : numpy.ndarray
+        (6, 10) sensitivity of ``load`` to the payload's dynamic parameters
+        (:meth:`RobotDynamics.sensor_wrench_and_payload_map`): the load is linear in them.
     poses : numpy.ndarray or None
         (n + 1, 4, 4) link placements in the sensor frame, computed when first asked for.
 
@@ -51,15 +61,8 @@ class Prediction:
     load: np.ndarray
     widening: np.ndarray
     q: np.ndarray
+    payload_map: np.ndarray
     poses: Optional[np.ndarray] = None
-
-
-def _between(before: Prediction, after: Prediction, stamp: float) -> Tuple[np.ndarray,
-                                                                           np.ndarray]:
-    """Load and widening on the line through two predictions, at ``stamp`` (s)."""
-    weight = (stamp - before.stamp) / (after.stamp - before.stamp)
-    return (before.load + weight * (after.load - before.load),
-            before.widening + weight * (after.widening - before.widening))
 
 
 class LoadPredictor:
@@ -83,6 +86,9 @@ class LoadPredictor:
         self._settled: deque = deque(maxlen=max(8, config.capacity // 4))
         self._sensitivity = np.zeros((6, dynamics.n))
         self._jerk_widening = np.zeros(6)
+        # (stamp, change of the payload's parameters): samples stamped at or before a
+        # change were measured with the payload before it.
+        self._payload_changes: deque = deque()
 
     @property
     def config(self) -> JointStateConfig:
@@ -112,6 +118,42 @@ class LoadPredictor:
         self._joints.reset()
         self._immediate.clear()
         self._settled.clear()
+        self._payload_changes.clear()
+
+    def set_payload(self, payload: RigidBody, stamp: float):
+        """
+        Carry ``payload`` (last link's frame) on wrench samples stamped after ``stamp`` (s).
+
+        Every buffered prediction moves to the new payload; samples at or before ``stamp``
+        keep the old one (see the module's description).
+        """
+        before = self.dynamics.payload_parameters
+        self.dynamics.set_payload(payload)
+        change = self.dynamics.payload_parameters - before
+        for prediction in (*self._immediate, *self._settled):
+            prediction.load = prediction.load + prediction.payload_map @ change
+        if self._immediate:
+            self._sensitivity = np.abs(self.dynamics.acceleration_map(self._immediate[-1].q))
+            self._jerk_widening = self._sensitivity.sum(axis=1) * self.config.max_jerk
+        if np.isfinite(stamp) and change.any():
+            self._payload_changes.append((stamp, change))
+
+    def _between(self, before: Prediction, after: Prediction, stamp: float
+                 ) -> Tuple[np.ndarray, np.ndarray]:
+        """Load and widening on the line through two predictions, at ``stamp`` (s)."""
+        weight = (stamp - before.stamp) / (after.stamp - before.stamp)
+        load = before.load + weight * (after.load - before.load)
+        changes = self._payload_changes
+        if changes:
+            oldest = min(p[0].stamp for p in (self._immediate, self._settled) if p)
+            while changes and changes[0][0] < oldest:
+                changes.popleft()  # no sample that old can be judged any more
+            for changed, change in changes:
+                if stamp <= changed:
+                    payload_map = before.payload_map + weight * (
+                        after.payload_map - before.payload_map)
+                    load = load - payload_map @ change
+        return load, before.widening + weight * (after.widening - before.widening)
 
     @property
     def settled_until(self) -> float:
@@ -134,9 +176,11 @@ class LoadPredictor:
         return problem
 
     def _predict(self, stamp: float, state) -> Prediction:
-        load = self.dynamics.sensor_wrench(state.q, state.dq, state.ddq)
+        load, payload_map = self.dynamics.sensor_wrench_and_payload_map(state.q, state.dq,
+                                                                        state.ddq)
         return Prediction(stamp=stamp, load=load.copy(),
-                          widening=self._sensitivity @ state.ddq_uncertainty, q=state.q)
+                          widening=self._sensitivity @ state.ddq_uncertainty, q=state.q,
+                          payload_map=payload_map)
 
     def _settle_up_to(self, horizon: float):
         """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
@@ -173,7 +217,7 @@ class LoadPredictor:
         k = len(immediate) - 1
         while k > 1 and immediate[k - 1].stamp > stamp:
             k -= 1
-        load, widening = _between(immediate[k - 1], immediate[k], stamp)
+        load, widening = self._between(immediate[k - 1], immediate[k], stamp)
         if age > 0.0:
             # Past the newest joint state the causal q̈ lags by ``age`` more.
             widening = widening + self._jerk_widening * age
@@ -197,7 +241,7 @@ class LoadPredictor:
         while len(settled) > 2 and settled[1].stamp <= stamp:
             settled.popleft()
         before, after = settled[0], settled[1]
-        load, widening = _between(before, after, stamp)
+        load, widening = self._between(before, after, stamp)
         nearest = before if stamp - before.stamp <= after.stamp - stamp else after
         return load, widening, nearest
 

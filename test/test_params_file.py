@@ -149,7 +149,8 @@ def test_empty_optional_arrays_and_saturation_from_a_file(tmp_path):
                 config = node.pipeline.config
                 assert (None if config.saturation is None else config.saturation.tolist()) \
                     == saturation
-                assert node.pipeline.dynamics.description.tip.tolist() == pytest.approx(tip)
+                # The tip closes the last link's skeleton.
+                assert node.pipeline.dynamics.skeletons[-1][-1].tolist() == pytest.approx(tip)
             finally:
                 node.destroy_node()
 

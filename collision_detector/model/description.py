@@ -160,16 +160,7 @@ def description_from_params(params: Mapping[str, Any]) -> RobotDescription:
                  d=read_vector(params, 'dh.d', n),
                  theta_offset=read_vector(params, 'dh.theta_offset', n, default=[0.0] * n))
 
-    masses = read_vector(params, 'links.mass', n)
-    for i, mass in enumerate(masses):
-        if mass <= 0.0:
-            raise ParameterError('links.mass', f'link {i + 1} mass must be > 0 kg, got {mass}')
-    coms = read_vector(params, 'links.com', 3 * n).reshape(n, 3)
-    inertias = read_vector(params, 'links.inertia', 6 * n).reshape(n, 6)
-    links = tuple(
-        RigidBody(mass=float(masses[i]), com=coms[i],
-                  inertia=inertia_tensor('links.inertia', inertias[i], f'link {i + 1}'))
-        for i in range(n))
+    links = read_links(params, n)
 
     base = RigidBody(mass=read_number(params, 'base.mass', default=0.0, non_negative=True),
                      com=read_vector(params, 'base.com', 3, default=[0.0] * 3),
@@ -180,13 +171,35 @@ def description_from_params(params: Mapping[str, Any]) -> RobotDescription:
     base_M_sensor[:3, :3] = rpy_matrix(read_vector(params, 'sensor.rpy', 3, default=[0.0] * 3))
     base_M_sensor[:3, 3] = read_vector(params, 'sensor.position', 3, default=[0.0] * 3)
 
-    tip = read_vector(params, 'skeleton.tip', 3, default=2.0 * coms[-1])
+    tip = read_vector(params, 'skeleton.tip', 3, default=2.0 * links[-1].com)
     radii = read_vector(params, 'skeleton.radius', n + 1, default=np.zeros(n + 1),
                         non_negative=True)
 
     return RobotDescription(joint_names=names, dh=dh, links=links, base=base, gravity=gravity,
                             base_M_sensor=base_M_sensor, tip=tip, radii=radii,
                             payload=payload_from_params(params))
+
+
+def read_links(params: Mapping[str, Any], n: int) -> Tuple[RigidBody, ...]:
+    """
+    Validate ``links.mass``, ``links.com`` and ``links.inertia`` of n links (all required).
+
+    Returns
+    -------
+    tuple of RigidBody
+        Each link in its own frame: kg (> 0), m, kg m^2 about the centre of mass.
+
+    """
+    masses = read_vector(params, 'links.mass', n)
+    for i, mass in enumerate(masses):
+        if mass <= 0.0:
+            raise ParameterError('links.mass', f'link {i + 1} mass must be > 0 kg, got {mass}')
+    coms = read_vector(params, 'links.com', 3 * n).reshape(n, 3)
+    inertias = read_vector(params, 'links.inertia', 6 * n).reshape(n, 6)
+    return tuple(
+        RigidBody(mass=float(masses[i]), com=coms[i],
+                  inertia=inertia_tensor('links.inertia', inertias[i], f'link {i + 1}'))
+        for i in range(n))
 
 
 def payload_from_params(params: Mapping[str, Any]) -> RigidBody:

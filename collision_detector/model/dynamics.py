@@ -1,70 +1,21 @@
 """
 The robot's predicted load on the base sensor, and its link frames, from Pinocchio.
 
-A :class:`RobotDescription` becomes a Pinocchio model with one revolute joint per D-H row.
-Pinocchio's joint frame i is the frame whose z axis is joint i's axis: D-H frame {i} in the
-modified convention, D-H frame {i-1} turned by theta_i in the standard one. The universe
-frame is D-H frame {0}, fixed to the base part that sits on the sensor.
+The dynamics work on a :class:`~.robot.RobotModel`, whichever source built it (a D-H table,
+:mod:`.dh`, or a URDF, :mod:`.urdf`). Their inputs are the followed joints' q, q̇, q̈; the
+model's own configuration (joints held at zero, mimic joints following their leader) is
+assembled from them (:meth:`RobotDynamics.configuration`).
 """
 
-from typing import Tuple
+from typing import Tuple, Union
 
 import numpy as np
 import pinocchio as pin
 
+from . import dh
 from .description import RigidBody, RobotDescription
-from .geometry import rot_x, rot_z, skew
-
-
-def _se3(rotation: np.ndarray, translation) -> pin.SE3:
-    return pin.SE3(np.asarray(rotation, dtype=float), np.asarray(translation, dtype=float))
-
-
-def _dh_tail(a: float, alpha: float, d: float) -> pin.SE3:
-    """Tz(d) Tx(a) Rx(alpha): the part of a standard D-H transform after the joint."""
-    return _se3(np.eye(3), [0.0, 0.0, d]) * _se3(np.eye(3), [a, 0.0, 0.0]) \
-        * _se3(rot_x(alpha), np.zeros(3))
-
-
-def build_model(description: RobotDescription) -> Tuple[pin.Model, Tuple[pin.SE3, ...]]:
-    """
-    Build the Pinocchio model of the moving links.
-
-    Returns
-    -------
-    model : pinocchio.Model
-        One ``JointModelRZ`` per D-H row, gravity from the description. The base part is
-        not in it: it never moves, so its load is a constant added by the caller.
-    joint_M_dh : tuple of pinocchio.SE3
-        For each link, the placement of its D-H frame {i} in Pinocchio joint frame i
-        (identity in the modified convention).
-
-    """
-    dh = description.dh
-    model = pin.Model()
-    model.gravity = pin.Motion(np.asarray(description.gravity, dtype=float), np.zeros(3))
-    parent = 0
-    previous_tail = pin.SE3.Identity()
-    joint_M_dh = []
-    for i in range(dh.n):
-        offset = rot_z(dh.theta_offset[i])
-        if dh.convention == 'modified':
-            # Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(offset) Tz(d_i); Rz(q_i) commutes with Tz(d_i).
-            placement = _se3(rot_x(dh.alpha[i]), np.zeros(3)) \
-                * _se3(np.eye(3), [dh.a[i], 0.0, 0.0]) * _se3(offset, [0.0, 0.0, dh.d[i]])
-            tail = pin.SE3.Identity()
-        else:
-            placement = previous_tail * _se3(offset, np.zeros(3))
-            tail = _dh_tail(dh.a[i], dh.alpha[i], dh.d[i])
-        parent = model.addJoint(parent, pin.JointModelRZ(), placement,
-                                description.joint_names[i])
-        link = description.links[i]
-        model.appendBodyToJoint(parent, tail.act(pin.Inertia(link.mass, link.com,
-                                                             link.inertia)),
-                                pin.SE3.Identity())
-        joint_M_dh.append(tail)
-        previous_tail = tail
-    return model, tuple(joint_M_dh)
+from .geometry import skew
+from .robot import rigid_inertia, RobotModel
 
 
 class RobotDynamics:
@@ -72,28 +23,57 @@ class RobotDynamics:
     Predicted sensor load and link frames of one robot; owns a Pinocchio model and data.
 
     Not thread-safe: one instance per thread (it reuses one ``pinocchio.Data``).
+
+    Parameters
+    ----------
+    robot : RobotModel or RobotDescription
+        The robot; a D-H description is turned into its model by :func:`.dh.robot_model`.
+
+    Attributes
+    ----------
+    description : RobotModel
+        The robot (joint names, skeletons, radii, base part, payload).
+    model : pinocchio.Model
+        This instance's copy of the moving chain, carrying the current payload.
+    link_inertias : tuple of pinocchio.Inertia
+        The followed links' own inertias, without a payload, in Pinocchio joint frames.
+
     """
 
-    def __init__(self, description: RobotDescription):
-        self.description = description
-        self.model, self._joint_M_dh = build_model(description)
+    def __init__(self, robot: Union[RobotModel, RobotDescription]):
+        if isinstance(robot, RobotDescription):
+            robot = dh.robot_model(robot)
+        self.description = robot
+        self.model = pin.Model(robot.model)
         self.data = self.model.createData()
-        self.n = description.n
-        base_M_sensor = _se3(description.base_M_sensor[:3, :3],
-                             description.base_M_sensor[:3, 3])
+        self.n = robot.n
+        self.link_joints = robot.link_joints
+        self._last = robot.link_joints[-1]
+        self._selection = np.asarray(robot.selection, dtype=float)
+        self._offset = np.asarray(robot.offset, dtype=float)
+        # Every D-H model and most URDF ones: the model's joints are the followed ones.
+        self._direct = (self.model.nv == self.n and self.model.nq == self.n
+                        and np.array_equal(self._selection, np.eye(self.n))
+                        and not self._offset.any())
+        self._roots = tuple(j for j in range(1, self.model.njoints) if self.model.parents[j] == 0)
+        # The chain from the last link up to the base, for its placement after rnea.
+        chain = [self._last]
+        while self.model.parents[chain[-1]] != 0:
+            chain.append(self.model.parents[chain[-1]])
+        self._last_chain = tuple(reversed(chain))
+        base_M_sensor = pin.SE3(np.asarray(robot.base_M_sensor[:3, :3], dtype=float),
+                                np.asarray(robot.base_M_sensor[:3, 3], dtype=float))
         self.sensor_M_base = base_M_sensor.inverse()
         self._sensor_R_base = self.sensor_M_base.rotation.copy()
         self._sensor_p_base_skew = skew(self.sensor_M_base.translation)
-        base = description.base
-        weight = base.mass * np.asarray(description.gravity, dtype=float)
-        # The base part's weight loads the sensor as a constant wrench about the origin of {0}.
+        base = robot.base
+        weight = base.mass * np.asarray(robot.gravity, dtype=float)
+        # The base part's weight loads the sensor as a constant wrench about the base origin.
         self._base_load = self.sensor_M_base.act(
             pin.Force(weight, np.cross(base.com, weight))).vector.copy()
-        # The links' own inertias, without a payload (in Pinocchio joint frames).
-        self.link_inertias = tuple(self.model.inertias[i].copy() for i in range(1, self.n + 1))
-        self.skeletons = self._skeletons()
-        self.payload = description.payload
-        self.set_payload(description.payload)
+        self.link_inertias = tuple(self.model.inertias[j].copy() for j in self.link_joints)
+        self.skeletons = robot.skeletons
+        self.set_payload(robot.payload)
 
     def set_payload(self, payload: RigidBody):
         """
@@ -102,14 +82,41 @@ class RobotDynamics:
         Parameters
         ----------
         payload : RigidBody
-            Tool and workpiece in the last link's frame (its D-H frame): kg, m, kg m^2.
+            Tool and workpiece in the last link's ``links.*`` frame (its D-H frame, or the
+            URDF joint's child link): kg, m, kg m^2.
 
         """
-        carried = self._joint_M_dh[-1].act(
-            pin.Inertia(payload.mass, np.asarray(payload.com, dtype=float),
-                        np.asarray(payload.inertia, dtype=float)))
-        self.model.inertias[self.n] = self.link_inertias[-1] + carried
+        carried = self.description.joint_M_links[-1].act(rigid_inertia(payload))
+        self.model.inertias[self._last] = self.link_inertias[-1] + carried
         self.payload = payload
+        self.payload_parameters = np.array(carried.toDynamicParameters())
+
+    def payload_parameters_of(self, payload: RigidBody) -> np.ndarray:
+        """
+        Dynamic parameters of a payload, the vector :meth:`sensor_wrench_and_payload_map` maps.
+
+        Returns
+        -------
+        numpy.ndarray
+            (10,) [m, m c, inertia about the joint origin] in the last link's Pinocchio
+            joint frame (Pinocchio's order: xx, xy, yy, xz, yz, zz), kg, kg m, kg m^2.
+
+        """
+        carried = self.description.joint_M_links[-1].act(rigid_inertia(payload))
+        return np.array(carried.toDynamicParameters())
+
+    def configuration(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
+                      ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Assemble the model's q, v and a from the followed joints' q, q̇, q̈ (n each).
+
+        Joints not followed are held at zero; a mimic joint is multiplier q_leader + offset,
+        and its velocity and acceleration the multiplier times its leader's.
+        """
+        if self._direct:
+            return q, dq, ddq
+        selection = self._selection
+        return selection @ q + self._offset, selection @ dq, selection @ ddq
 
     def sensor_wrench(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """
@@ -118,7 +125,7 @@ class RobotDynamics:
         Parameters
         ----------
         q, dq, ddq : numpy.ndarray
-            (n,) joint positions (rad), velocities (rad/s), accelerations (rad/s^2).
+            (n,) joint positions (rad or m), velocities (per s), accelerations (per s^2).
 
         Returns
         -------
@@ -126,11 +133,46 @@ class RobotDynamics:
             (6,) [force (N), moment about the sensor origin (N m)] in the sensor frame.
 
         """
+        if not self._direct:
+            q, dq, ddq = self.configuration(q, dq, ddq)
         pin.rnea(self.model, self.data, q, dq, ddq)
-        # data.f[1] is what the base exerts on the moving chain, in joint 1's frame; the
-        # sensor carries the opposite. liMi[1] (updated by rnea) brings it to frame {0}.
-        on_chain = self.sensor_M_base.act(self.data.liMi[1].act(self.data.f[1]))
-        return self._base_load - on_chain.vector
+        # data.f[j] is what joint j's parent exerts on its subtree, in joint j's frame; the
+        # sensor carries the opposite of the sum over the base's children. liMi (updated by
+        # rnea) brings each to the base frame.
+        data = self.data
+        first = self._roots[0]
+        on_chain = data.liMi[first].act(data.f[first])
+        for child in self._roots[1:]:
+            on_chain += data.liMi[child].act(data.f[child])
+        return self._base_load - self.sensor_M_base.act(on_chain).vector
+
+    def sensor_wrench_and_payload_map(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
+                                      ) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        :meth:`sensor_wrench` and its sensitivity to the payload's dynamic parameters.
+
+        The load is linear in the payload's parameters: with any other payload it is
+        ``load + payload_map @ (payload_parameters_of(other) - payload_parameters)``.
+
+        Returns
+        -------
+        load : numpy.ndarray
+            (6,) as :meth:`sensor_wrench`, with the current payload.
+        payload_map : numpy.ndarray
+            (6, 10) N (N m) per unit of each parameter of :meth:`payload_parameters_of`.
+
+        """
+        load = self.sensor_wrench(q, dq, ddq)
+        data = self.data
+        last = self._last
+        # The last body's force is bodyRegressor(v, a - g) @ parameters in its joint frame
+        # (rnea leaves a - g in a_gf); it reaches the sensor through the chain's placements.
+        regressor = pin.bodyRegressor(data.v[last], data.a_gf[last])
+        base_M_last = pin.SE3.Identity()
+        for joint in self._last_chain:
+            base_M_last = base_M_last * data.liMi[joint]
+        sensor_M_last = self.sensor_M_base * base_M_last
+        return load, -sensor_M_last.toDualActionMatrix() @ regressor
 
     def acceleration_map(self, q: np.ndarray) -> np.ndarray:
         """
@@ -140,14 +182,17 @@ class RobotDynamics:
         -------
         numpy.ndarray
             (6, n) matrix B with sensor_wrench(q, dq, ddq + e) = sensor_wrench(q, dq, ddq) + B e,
-            N/(rad/s^2) and N m/(rad/s^2), sensor frame.
+            N/(rad/s^2) and N m/(rad/s^2) (per m/s^2 for a prismatic joint), sensor frame.
 
         """
-        # (6, n); Pinocchio returns a flat (6,) for a single joint.
-        centroidal = np.asarray(pin.computeCentroidalMap(self.model, self.data, q)).reshape(
-            6, self.n)
+        q_model = q if self._direct else self._selection @ q + self._offset
+        # (6, nv); Pinocchio returns a flat (6,) for a single joint.
+        centroidal = np.asarray(pin.computeCentroidalMap(self.model, self.data, q_model)
+                                ).reshape(6, self.model.nv)
+        if not self._direct:
+            centroidal = centroidal @ self._selection
         # Ag maps ddq to the rate of momentum at the centre of mass, world axes; move the
-        # angular part to the origin of {0}, then to the sensor; the sensor reads minus it.
+        # angular part to the base origin, then to the sensor; the sensor reads minus it.
         linear = centroidal[:3]
         angular = centroidal[3:] + skew(self.data.com[0]) @ linear
         force = self._sensor_R_base @ linear
@@ -161,30 +206,12 @@ class RobotDynamics:
         Returns
         -------
         numpy.ndarray
-            (n + 1, 4, 4): index 0 the base (D-H frame {0}), index i Pinocchio joint frame i,
-            the frame fixed to link i in which :attr:`skeletons` are given.
+            (n + 1, 4, 4): index 0 the base frame, index i Pinocchio joint frame of
+            followed joint i, the frame fixed to link i in which :attr:`skeletons` are given.
 
         """
-        pin.forwardKinematics(self.model, self.data, q)
-        return np.array([(self.sensor_M_base * self.data.oMi[i]).homogeneous
-                         for i in range(self.n + 1)])
-
-    def _skeletons(self) -> Tuple[np.ndarray, ...]:
-        """
-        Kinematic skeleton of each link (0 = base) as a polyline in its link frame, m.
-
-        Each link runs from its joint's origin through its centre of mass to the next joint's
-        origin (the last link to the description's tip); the base from the origin of {0}
-        through its centre of mass to joint 1.
-        """
-        placements = self.model.jointPlacements
-        description = self.description
-        skeletons = [np.array([np.zeros(3), description.base.com, placements[1].translation])]
-        for i in range(1, self.n + 1):
-            com = self.link_inertias[i - 1].lever
-            if i < self.n:
-                end = placements[i + 1].translation
-            else:
-                end = self._joint_M_dh[-1].act(np.asarray(description.tip, dtype=float))
-            skeletons.append(np.array([np.zeros(3), com, end]))
-        return tuple(skeletons)
+        q_model = q if self._direct else self._selection @ q + self._offset
+        pin.forwardKinematics(self.model, self.data, q_model)
+        oMi = self.data.oMi
+        return np.array([self.sensor_M_base.homogeneous]
+                        + [(self.sensor_M_base * oMi[j]).homogeneous for j in self.link_joints])

@@ -18,7 +18,7 @@ import math
 import signal
 import sys
 import threading
-from typing import Optional
+from typing import Callable, Optional
 import warnings
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -43,6 +43,7 @@ from . import parameters
 from .diagnostics import Diagnostics
 from .marker import ContactMarker
 from .rclpy_private import take
+from .robot_description import wait_for_robot_description
 from .tare_service import TareService
 from .. import config
 from ..model.dynamics import RobotDynamics
@@ -78,13 +79,17 @@ class CollisionDetectorNode(Node):
 
     """
 
-    def __init__(self, node_name: str = 'collision_detector', **kwargs):
+    def __init__(self, node_name: str = 'collision_detector',
+                 cancelled: Optional[Callable[[], bool]] = None, **kwargs):
         super().__init__(node_name, **kwargs)
         parameters.declare(self)
         current = parameters.values(self)
+        urdf = None
+        if config.urdf_from_topic(current):
+            urdf = wait_for_robot_description(self, cancelled=cancelled)
         with warnings.catch_warnings(record=True) as doubts:
             warnings.simplefilter('always', PhysicsWarning)
-            description = config.read_description(current)
+            description = config.read_robot_model(current, urdf)
         for doubt in doubts:
             self.get_logger().warning(str(doubt.message))
         self._config = config.read_pipeline_config(current)
@@ -119,7 +124,8 @@ class CollisionDetectorNode(Node):
     # -- parameters ---------------------------------------------------------------------
 
     def _validate_parameters(self, changed):
-        return parameters.validate_change(parameters.values(self), changed)
+        return parameters.validate_change(parameters.values(self), changed,
+                                          self.pipeline.dynamics.description)
 
     def _apply_parameters(self, changed):
         current = parameters.values(self)
@@ -128,7 +134,9 @@ class CollisionDetectorNode(Node):
         self._settings = parameters.read_node_settings(current)
         self.pipeline.reconfigure(self._config, bias_changed='sensor.bias' in names)
         if names & set(config.PAYLOAD):
-            self.pipeline.set_payload(config.read_payload(current))
+            # One change however many of payload.* were set together; validated already.
+            self.pipeline.set_payload(config.read_payload(
+                current, self.pipeline.dynamics.description))
         self.get_logger().info('parameters set: ' + ', '.join(
             f'{parameter.name}={parameter.value}' for parameter in changed))
 
@@ -276,7 +284,7 @@ def main(args=None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        node = CollisionDetectorNode()
+        node = CollisionDetectorNode(cancelled=stop.is_set)
     except ParameterError as error:
         print(f'collision_detector: invalid {error}', file=sys.stderr)
         rclpy.try_shutdown()

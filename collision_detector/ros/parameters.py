@@ -18,7 +18,7 @@ rclpy behaviour this module relies on (Jazzy):
 """
 
 from dataclasses import dataclass
-from typing import Any, Dict, Iterable, Mapping
+from typing import Any, Dict, Iterable, Mapping, Optional
 
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
@@ -31,6 +31,7 @@ from rclpy.parameter import Parameter
 
 from . import rclpy_private
 from .. import config
+from ..model.robot import RobotModel
 from ..model.validation import ParameterError, read_number
 
 _T = Parameter.Type
@@ -128,8 +129,8 @@ def read_node_settings(current: Mapping[str, Any]) -> NodeSettings:
         diagnostics_period=read_number(current, 'diagnostics.period', positive=True))
 
 
-def validate_change(current: Mapping[str, Any], changed: Iterable[Parameter]
-                    ) -> SetParametersResult:
+def validate_change(current: Mapping[str, Any], changed: Iterable[Parameter],
+                    robot: Optional[RobotModel] = None) -> SetParametersResult:
     """
     Judge a run-time parameter change without applying it.
 
@@ -139,6 +140,8 @@ def validate_change(current: Mapping[str, Any], changed: Iterable[Parameter]
         The current values (:func:`values`).
     changed : iterable of rclpy.parameter.Parameter
         The requested changes (types and read-only flags are already checked by rclpy).
+    robot : RobotModel, optional
+        The running model, against which a payload change is judged (its frame).
 
     Returns
     -------
@@ -157,7 +160,7 @@ def validate_change(current: Mapping[str, Any], changed: Iterable[Parameter]
         would_be[parameter.name] = parameter.value
     try:
         config.read_pipeline_config(would_be)
-        config.read_payload(would_be)
+        config.read_payload(would_be, robot)
         read_node_settings(would_be)
     except ParameterError as error:
         return SetParametersResult(successful=False, reason=str(error))

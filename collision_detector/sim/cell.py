@@ -280,11 +280,16 @@ class SimulatedCell:
         External pushes, in time order, not overlapping.
     config : CellConfig
         Rates and noise.
+    payloads : sequence of (float, RigidBody)
+        Payloads the robot picks up: each carried on the samples stamped after its time
+        (s), in the last link's frame; before the first, the payload ``dynamics`` carries
+        when the cell is made. The truth uses these whatever payload ``dynamics`` is given
+        later (a detector sharing it sets its own).
 
     """
 
     def __init__(self, dynamics: RobotDynamics, cycle: MotionCycle, pushes=(),
-                 config: CellConfig = CellConfig()):
+                 config: CellConfig = CellConfig(), payloads=()):
         if cycle.n != dynamics.n:
             raise ValueError(f'the cycle has {cycle.n} joints, the robot {dynamics.n}')
         pushes = tuple(pushes)
@@ -301,6 +306,26 @@ class SimulatedCell:
         self.cycle = cycle
         self.pushes = pushes
         self.config = config
+        payloads = sorted(payloads, key=lambda entry: entry[0])
+        self._payload_stamps = np.array([stamp for stamp, _ in payloads])
+        self._payload_parameters = np.array(
+            [dynamics.payload_parameters] + [dynamics.payload_parameters_of(payload)
+                                             for _, payload in payloads])
+
+    def _robot_loads(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+                     stamps: np.ndarray) -> np.ndarray:
+        """(m, 6) true load of the robot and its payload at the samples' states."""
+        dynamics = self.dynamics
+        carried = self._payload_parameters[np.searchsorted(self._payload_stamps, stamps)]
+        change = carried - dynamics.payload_parameters
+        if not change.any():
+            return np.array([dynamics.sensor_wrench(*state) for state in zip(q, dq, ddq)]
+                            ).reshape(-1, 6)
+        loads = np.zeros((len(stamps), 6))
+        for i, state in enumerate(zip(q, dq, ddq)):
+            load, payload_map = dynamics.sensor_wrench_and_payload_map(*state)
+            loads[i] = load + payload_map @ change[i]
+        return loads
 
     def _wrench_index(self, t: float) -> int:
         """Index of the first wrench sample at or after time t (s)."""
@@ -332,8 +357,7 @@ class SimulatedCell:
         wrench_stamps = config.wrench_phase + wrench_k / (
             config.wrench_rate * (1.0 + config.wrench_rate_error))
         q, dq, ddq = self.cycle.state(wrench_stamps)
-        wrenches = np.array([dynamics.sensor_wrench(*state) for state in zip(q, dq, ddq)])
-        wrenches = wrenches.reshape(-1, 6)
+        wrenches = self._robot_loads(q, dq, ddq, wrench_stamps)
         push_index = np.full(wrench_stamps.size, -1)
         force = np.zeros((wrench_stamps.size, 3))
         point = np.full((wrench_stamps.size, 3), np.nan)
