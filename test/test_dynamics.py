@@ -472,7 +472,8 @@ def test_six_dof_flange_at_zero(six_dof_params):
 CORE_MODULES = (
     'config', 'detection', 'joint_state', 'localization', 'pipeline', 'prediction',
     'settled', 'tare',
-    'model.description', 'model.dynamics', 'model.geometry', 'model.validation',
+    'model.description', 'model.dh', 'model.dynamics', 'model.geometry', 'model.robot',
+    'model.urdf', 'model.validation',
     'sim.cell', 'sim.demo', 'sim.evaluation', 'sim.trajectory',
 )
 # The ROS side: the node and its units, and the simulated cell's own node and monitor.
