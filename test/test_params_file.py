@@ -87,14 +87,16 @@ def runs(tmp_path_factory):
         path.write_text(yaml.safe_dump(broken))
         procs[case] = _start(path)
     outcomes = {}
-    deadline = time.monotonic() + 20.0
+    # Generous: the processes start side by side, each importing rclpy and Pinocchio, on a
+    # machine that may be busy; only a node that never exits runs into it.
+    deadline = time.monotonic() + 90.0
     for case, proc in procs.items():
         try:
             _, err = proc.communicate(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             proc.kill()
             _, err = proc.communicate()
-            err = 'still running after 20 s\n' + err
+            err = 'still running after 90 s\n' + err
         outcomes[case] = (proc.returncode, err)
     return outcomes
 
