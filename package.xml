@@ -4,9 +4,11 @@
   <name>collision_detector</name>
   <version>0.1.0</version>
   <description>
-    Model-based collision detection for a serial manipulator with a wrist
-    force/torque sensor: compensates the sensor wrench for the payload and
-    link dynamics (Pinocchio), detects contacts and estimates the contact point.
+    Model-based collision detection for a serial manipulator standing on a
+    six-axis force/torque sensor under its base: subtracts the load the moving
+    robot itself puts on the sensor (gravity and inertia, Pinocchio RNEA),
+    detects contacts anywhere on the robot from what remains, and estimates the
+    contact point from M = P x F.
   </description>
   <maintainer email="maintainers@users.noreply.example.com">collision_detector maintainers</maintainer>
   <license>Apache-2.0</license>
@@ -14,6 +16,8 @@
   <buildtool_depend>ament_python</buildtool_depend>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -28,6 +32,8 @@
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>builtin_interfaces</test_depend>
+  <test_depend>rosgraph_msgs</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

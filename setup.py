@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='collision_detector maintainers',
     maintainer_email='maintainers@users.noreply.example.com',
-    description='Model-based collision detection with a wrist force/torque sensor.',
+    description='Model-based collision detection with a force/torque sensor under the robot '
+                "base: the robot's own load subtracted, contacts detected and located.",
     license='Apache-2.0',
     extras_require={
         'test': [

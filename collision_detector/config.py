@@ -144,7 +144,7 @@ SPECS: Tuple[Spec, ...] = (
          'read ~/compensated_wrench with nothing touching the robot and set it here'),
     Spec('sensor.saturation', DOUBLE_ARRAY, None,
          'sensor range per axis, N and N m (6 values: fx, fy, fz, mx, my, mz); a reading at '
-         'or beyond it is a collision; not given: no saturation check'),
+         'or beyond it is a collision; not given: no saturation check', True),
     # Detection.
     Spec('detection.force_threshold', DOUBLE_ARRAY, _DETECTION.force_threshold.tolist(),
          'collision threshold on each compensated force axis, N (3 values, > 0)'),
@@ -166,7 +166,7 @@ SPECS: Tuple[Spec, ...] = (
          'thresholds)', at_least=0.0, at_most=_INF),
     Spec('fail_safe', BOOL, _PIPELINE.fail_safe,
          'report a collision while the robot state is unknown (no, stale or invalid joint '
-         'states)'),
+         'states)', True),
     # The node's service and status.
     Spec('tare.samples', INTEGER, _PIPELINE.tare_samples, 'wrench samples averaged by ~/tare',
          at_least=1, at_most=1_000_000),
@@ -181,6 +181,10 @@ REQUIRED = ('joint_names', 'dh.a', 'dh.alpha', 'dh.d', 'links.mass', 'links.com'
             'links.inertia')
 PAYLOAD = ('payload.mass', 'payload.frame', 'payload.com', 'payload.inertia')
 SOURCES = ('dh', 'urdf')
+# Changeable at run time and deciding what counts as a collision: a change is logged loudly.
+SAFETY = ('detection.force_threshold', 'detection.torque_threshold', 'detection.debounce_time',
+          'detection.release_time', 'joint_state_timeout', 'joint_state_max_jerk',
+          'sensor.bias', 'sensor.frame_id')
 # What the robot description is read from.
 MODEL = ('joint_names', 'dh.convention', 'dh.a', 'dh.alpha', 'dh.d', 'dh.theta_offset',
          'links.mass', 'links.com', 'links.inertia', 'base.mass', 'base.com', 'gravity',

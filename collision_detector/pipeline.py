@@ -183,6 +183,15 @@ class Pipeline:
         self.settled.reset()
         self._last_stamp = -math.inf
 
+    def distrust_joint_states(self):
+        """
+        Forget the joint states and predictions, keeping the collision state and the bias.
+
+        For when storing a joint state failed unexpectedly: the buffers may hold it half
+        stored, so the robot's state is unknown until fresh joint states rebuild them.
+        """
+        self.predictor.reset()
+
     @property
     def collision(self) -> bool:
         """Whether a collision is active."""

@@ -328,17 +328,16 @@ def test_saturated_reading_is_a_collision(make_cell, load):
     assert not flags[-1], 'no release after the saturated sample'
     status, values = next_status(cell)
     assert values['last fault'] == 'sensor saturated'
-    # A range below the robot's own load: every reading saturates, even an exact one.
-    assert cell.set_params(sensor__saturation=[60.0, 60.0, 80.0, 10.0, 10.0, 10.0])[0] \
-        .successful
-    first = cell.sent
-    stamp = feed(cell, stamp, 20, load)
-    assert all(cell.drain()[first:]), 'readings at the range are not collisions'
-    status, values = next_status(cell)
-    assert status.level == DiagnosticStatus.ERROR and 'sensor saturated' in status.message
-    assert cell.set_params(sensor__saturation=saturation)[0].successful
     stamp = feed(cell, stamp, 80, load)  # past the release time
     assert_judged_normally(cell, load, stamp)
+    # A range below the robot's own load: every reading saturates, even an exact one.
+    low = make_cell(diagnostics__period=0.2,
+                    sensor__saturation=[60.0, 60.0, 80.0, 10.0, 10.0, 10.0])
+    tn.preroll(low, T0, lambda stamp: Q)
+    feed(low, T0, 20, load)
+    assert all(low.drain()), 'readings at the range are not collisions'
+    status, values = next_status(low)
+    assert status.level == DiagnosticStatus.ERROR and 'sensor saturated' in status.message
 
 
 # -- Timing -------------------------------------------------------------------------------
@@ -492,8 +491,6 @@ CHANGEABLE = {
     'sensor.frame_id': ('ft_sensor', [1.0, ['ft_sensor']]),
     'sensor.bias': ([0.1] * 6, ['x', [0.0] * 5, [0.0] * 7, [NAN] + [0.0] * 5,
                                 [math.inf] + [0.0] * 5, [0, 0, 0, 0, 0, 0]]),
-    'sensor.saturation': ([100.0] * 6, [100.0, [100.0] * 5, [NAN] + [100.0] * 5,
-                                        [0.0] + [100.0] * 5, [-1.0] + [100.0] * 5]),
     'detection.force_threshold': ([1.0] * 3, [1.0, [1.0] * 2, [1.0] * 4, [NAN] * 3,
                                               [0.0, 1.0, 1.0], [1.0, -1.0, 1.0], [1, 1, 1]]),
     'detection.torque_threshold': ([0.1] * 3, ['0.1', [0.1] * 2, [0.1, NAN, 0.1],
@@ -502,7 +499,6 @@ CHANGEABLE = {
     'detection.release_time': (0.1, ['long', NAN, -0.1]),
     'joint_state_timeout': (0.08, [[0.08], NAN, 0.0, -0.05, math.inf]),
     'joint_state_max_jerk': (30.0, ['x', NAN, -1.0, 30]),
-    'fail_safe': (False, [1, 'no', 0.0]),
     'tare.samples': (50, [50.0, '50', 0, -5]),
     'tare.timeout': (2.0, [2, NAN, 0.0, -1.0]),
     'payload.mass': (0.0, ['x', NAN, -1.0, 1]),  # 0: the static input stays valid
@@ -541,7 +537,7 @@ def test_invalid_run_time_changes_are_refused_and_the_old_value_kept(make_cell, 
     assert not accepted, 'invalid values accepted: ' + ', '.join(accepted)
     assert not refused_silently, 'refused without a reason: ' + ', '.join(refused_silently)
     assert cell.set_params(sensor__bias=[0.0] * 6)[0].successful
-    # The node still runs with the valid values it took (fail_safe false, thresholds ...).
+    # The node still runs with the valid values it took (thresholds, timeout ...).
     stamp = start(cell, load)
     assert_judged_normally(cell, load, stamp)
 
@@ -553,7 +549,7 @@ def test_refusal_reasons_name_the_parameter(make_cell):
     for name, value in (('detection.force_threshold', [1.0, -1.0, 1.0]),
                         ('detection.force_threshold', [1.0]),
                         ('joint_state_timeout', NAN), ('detection.debounce_time', -1.0),
-                        ('tare.samples', 0), ('sensor.saturation', [100.0] * 5),
+                        ('tare.samples', 0),
                         ('sensor.bias', [NAN] * 6)):
         result = cell.set_params(**{name.replace('.', '__'): value})[0]
         assert not result.successful

@@ -282,10 +282,15 @@ def test_fail_safe_without_joint_states(make_cell):
         cell.wrench(T0 + k * DT, load)
     assert cell.drain() == [True] * 50
 
-    assert cell.set_params(fail_safe=False)[0].successful
-    for k in range(50, 100):
-        cell.wrench(T0 + k * DT, load)
-    assert cell.drain()[50:] == [False] * 50
+    # fail_safe is read-only: no participant of the graph may weaken it at run time.
+    refused = cell.set_params(fail_safe=False)[0]
+    assert not refused.successful and 'read-only' in refused.reason
+    assert cell.get_param('fail_safe') is True
+    unsafe = make_cell(diagnostics__period=0.2, fail_safe=False)
+    for k in range(50):
+        unsafe.wrench(T0 + k * DT, load)
+    assert unsafe.drain() == [False] * 50
+    cell = unsafe
     status, values = cell.diagnostic_after(len(cell.diagnostics))
     assert status.level == DiagnosticStatus.ERROR
     assert 'no joint states' in status.message

@@ -1,13 +1,18 @@
 """
 The node's ``/diagnostics`` status: what it counts between two reports, and the report.
 
-diagnostic_updater is not on PyPI, so the ``DiagnosticArray`` is built here: one status
-named :data:`NAME`, its level from what went wrong in the period (ERROR: faulted samples or
-a stopped wrench stream; WARN: joint-state problems, a poorly conditioned contact point;
-STALE: no wrench yet), and key/value pairs a user reads with ``ros2 topic echo``.
+diagnostic_updater is not on PyPI, so the ``DiagnosticArray`` is built here, with two
+statuses and key/value pairs a user reads with ``ros2 topic echo``:
+
+* :data:`NAME`, the detection: its level from what went wrong in the period (ERROR:
+  faulted samples, unexpected errors caught or a stopped wrench stream; WARN: joint-state
+  problems, a poorly conditioned contact point; STALE: no wrench yet);
+* :data:`LOAD_NAME`, how the node keeps up with its input (WARN: samples judged late, the
+  node falling behind), apart because it depends on the machine, not on the input.
 """
 
 from collections import deque
+from dataclasses import dataclass
 import time
 from typing import List, Optional
 
@@ -17,8 +22,35 @@ from diagnostic_msgs.msg import KeyValue
 import numpy as np
 
 NAME = 'collision_detector: detector'
+LOAD_NAME = 'collision_detector: load'
 # s; the wrench stream counts as stopped after max(this, 5 median sample periods).
 WRENCH_STOP_AGE = 0.5
+# A stamp gap longer than this many sample periods counts the samples missing in it.
+GAP_PERIODS = 1.5
+
+
+@dataclass(frozen=True)
+class Load:
+    """
+    How the node keeps up with its input, as the report shows it.
+
+    Attributes
+    ----------
+    cut_short : int
+        Wake-ups, since the start, that ended on the work budget with input still queued.
+    late : int
+        Samples, since the start, judged later than the node's lag bound.
+    worst_lag : float
+        s, the largest lag behind the input in the period.
+    late_after : float
+        s, the lag bound.
+
+    """
+
+    cut_short: int = 0
+    late: int = 0
+    worst_lag: float = 0.0
+    late_after: float = float('inf')
 
 
 class Diagnostics:
@@ -32,6 +64,12 @@ class Diagnostics:
         self.last_joint_problem = ''
         self.last_contact = None
         self.faulted = False
+        self.errors = 0
+        self.last_error = ''
+        self.deadlines_missed = 0  # ~/collision's offered deadline, as DDS counts it
+        self.dropped = 0
+        self._period: Optional[float] = None
+        self._late_seen = self._cut_short_seen = 0  # the Load counts at the last report
         self._wrench_stamps = deque(maxlen=65)
         self._wrench_received: Optional[float] = None
         self._joints_received: Optional[float] = None
@@ -40,6 +78,7 @@ class Diagnostics:
     def _start_period(self, now: float):
         self._period_start = now
         self._wrenches = self._joints = self._faults = self._joint_problems = 0
+        self._errors = 0
         self._poor = False
 
     def joint_state(self, problem: Optional[str]):
@@ -56,12 +95,22 @@ class Diagnostics:
         self._wrenches += 1
         self._wrench_received = time.monotonic()
         if stamp is not None:
-            self._wrench_stamps.append(stamp)
+            stamps, period = self._wrench_stamps, self._period
+            if stamps and period is not None and stamp - stamps[-1] > GAP_PERIODS * period:
+                # Samples lost on the way (the input queue overflowed, the sensor skipped).
+                self.dropped += round((stamp - stamps[-1]) / period) - 1
+            stamps.append(stamp)
             self.input_frame = frame_id
         self.faulted = fault is not None
         if self.faulted:
             self.last_fault = fault
             self._faults += 1
+
+    def error(self, message: str):
+        """Count an unexpected error caught at the callback boundary."""
+        self.errors += 1
+        self._errors += 1
+        self.last_error = message
 
     def contact(self, contact):
         """Remember the latest contact estimate."""
@@ -69,7 +118,8 @@ class Diagnostics:
         if not contact.well_conditioned:
             self._poor = True
 
-    def report(self, active: bool, bias: np.ndarray, hardware_id: str) -> DiagnosticArray:
+    def report(self, active: bool, bias: np.ndarray, hardware_id: str,
+               load: Load = Load()) -> DiagnosticArray:
         """Build the status of the period now ending and start a new period."""
         now = time.monotonic()
         elapsed = max(now - self._period_start, 1e-9)
@@ -78,26 +128,31 @@ class Diagnostics:
         doubts: List[str] = []
         wrench_age = None if self._wrench_received is None else now - self._wrench_received
         stopped = False
+        if len(self._wrench_stamps) >= 3:
+            self._period = float(np.median(np.diff(self._wrench_stamps)))
         if wrench_age is not None:
             stop_age = WRENCH_STOP_AGE
-            if len(self._wrench_stamps) >= 3:
-                stop_age = max(stop_age, 5.0 * float(np.median(np.diff(self._wrench_stamps))))
+            if self._period is not None:
+                stop_age = max(stop_age, 5.0 * self._period)
             stopped = wrench_age > stop_age
             if stopped:
                 errors.append(f'wrench stream stopped: no wrench for {wrench_age:.2f} s')
         if self._faults or self.faulted:
             errors.append(f'{self._faults} of {self._wrenches} wrench samples '
                           f'faulted in the last {elapsed:.1f} s, last: {self.last_fault}')
+        if self._errors:
+            errors.append(f'{self._errors} unexpected errors caught in the last {elapsed:.1f} '
+                          f's (samples judged unsafe), last: {self.last_error}')
         if self._joint_problems:
             doubts.append(f'{self._joint_problems} joint states with problems, last: '
                           f'{self.last_joint_problem}')
         if self._poor:
             doubts.append('contact point poorly conditioned (not fixed along the line of '
                           'action)')
-        if wrench_age is None:
-            status.level, status.message = DiagnosticStatus.STALE, 'no wrench received yet'
-        elif errors:
+        if errors:
             status.level, status.message = DiagnosticStatus.ERROR, '; '.join(errors)
+        elif wrench_age is None:
+            status.level, status.message = DiagnosticStatus.STALE, 'no wrench received yet'
         elif doubts:
             status.level, status.message = DiagnosticStatus.WARN, '; '.join(doubts)
         else:
@@ -109,8 +164,30 @@ class Diagnostics:
             state = 'collision' if active else 'clear'
         status.values = [KeyValue(key=key, value=value) for key, value in
                          self._values(elapsed, now, wrench_age, state, bias)]
+        load_status = self._load_status(load, status.hardware_id)
         self._start_period(now)
-        return DiagnosticArray(status=[status])
+        return DiagnosticArray(status=[status, load_status])
+
+    def _load_status(self, load: Load, hardware_id: str) -> DiagnosticStatus:
+        late, cut_short = load.late - self._late_seen, load.cut_short - self._cut_short_seen
+        self._late_seen, self._cut_short_seen = load.late, load.cut_short
+        status = DiagnosticStatus(name=LOAD_NAME, hardware_id=hardware_id,
+                                  level=DiagnosticStatus.OK, message='keeping up')
+        if late:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f'falling behind the input: {late} samples judged more than '
+                              f'{load.late_after * 1e3:.0f} ms after their arrival (worst '
+                              f'{load.worst_lag * 1e3:.0f} ms), {cut_short} wake-ups left '
+                              'input queued')
+        status.values = [KeyValue(key=key, value=value) for key, value in (
+            ('worst lag behind the input (s)', f'{load.worst_lag:.3f}'),
+            ('late samples', str(load.late)),
+            ('wake-ups cut short (input left queued)', str(load.cut_short)),
+            ('wake-ups cut short in the period', str(cut_short)),
+            ('dropped samples (stamp gaps)', str(self.dropped)),
+            ('~/collision deadlines missed', str(self.deadlines_missed)),
+        )]
+        return status
 
     def _values(self, elapsed, now, wrench_age, state, bias):
         def age(value):
@@ -127,6 +204,8 @@ class Diagnostics:
             ('last fault', self.last_fault or 'none'),
             ('last joint_states problem', self.last_joint_problem or 'none'),
             ('collision count', str(self.collisions)),
+            ('unexpected errors', str(self.errors)),
+            ('last unexpected error', self.last_error or 'none'),
             ('samples processed', str(self.samples)),
             ('bias (N, N m)', _vector(bias)),
         ]

@@ -8,6 +8,13 @@ an RViz arrow (:mod:`.marker`) while a collision is active, ``/diagnostics``
 (:mod:`.diagnostics`) every ``diagnostics.period`` and the ``~/tare`` service
 (:mod:`.tare_service`).
 
+Failure behaviour: an unexpected exception while handling a message is caught at the
+callback boundary (:mod:`.guard`): that sample's flag is ``true``, the error is logged and
+counted, and the node carries on; one that keeps recurring makes :func:`main` exit non-zero
+for a supervisor to restart the node. A wake-up's work is bounded (:mod:`.overload`) so that
+a flood of input never starves the services and timers, and ``~/collision`` offers a
+deadline and a liveliness lease (:mod:`.qos`) so that a silent node is detectable.
+
 The per-sample traffic skips rclpy's Python message objects: both inputs are taken serialized
 and parsed by :mod:`.cdr`, and ``~/collision`` and ``~/compensated_wrench`` are published as
 bytes serialized there (the rare outputs, contact point, marker and diagnostics, are
@@ -18,6 +25,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from typing import Callable, Optional
 import warnings
 
@@ -26,13 +34,10 @@ from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import HistoryPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -40,9 +45,12 @@ from visualization_msgs.msg import Marker
 
 from . import cdr
 from . import parameters
-from .diagnostics import Diagnostics
+from .diagnostics import Diagnostics, Load
+from .guard import ErrorGuard
 from .marker import ContactMarker
-from .rclpy_private import take
+from .overload import Budget, Lag
+from .qos import COLLISION_OVERRIDES, COLLISION_QOS, EVENT_QOS, SENSOR_QOS
+from .rclpy_private import take, take_with_arrival
 from .robot_description import wait_for_robot_description
 from .tare_service import TareService
 from .. import config
@@ -50,14 +58,9 @@ from ..model.dynamics import RobotDynamics
 from ..model.validation import load_params_file, ParameterError, PhysicsWarning
 from ..pipeline import Pipeline
 
-# Inputs: sensor-data QoS, deep enough to ride out a short stall at 1-5 kHz.
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
-                        reliability=ReliabilityPolicy.BEST_EFFORT,
-                        durability=DurabilityPolicy.VOLATILE)
-EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
 LOG_THROTTLE = 5.0
+# Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
+EXIT_RECURRING_ERROR = 3
 
 
 class CollisionDetectorNode(Node):
@@ -94,13 +97,20 @@ class CollisionDetectorNode(Node):
             self.get_logger().warning(str(doubt.message))
         self._config = config.read_pipeline_config(current)
         self._settings = parameters.read_node_settings(current)
+        self._values = current
         self.pipeline = Pipeline(RobotDynamics(description), self._config)
+        self._guard = ErrorGuard(self.get_logger())
+        self._budget = Budget()
+        self._lag = Lag()
+        self._published = False  # the current wrench sample's flag is out
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._compensated_pub = self.create_publisher(
             WrenchStamped, '~/compensated_wrench', EVENT_QOS)
-        self._collision_pub = self.create_publisher(Bool, '~/collision', EVENT_QOS)
+        self._collision_pub = self.create_publisher(
+            Bool, '~/collision', COLLISION_QOS, qos_overriding_options=COLLISION_OVERRIDES,
+            event_callbacks=PublisherEventCallbacks(deadline=self._on_deadline_missed))
         self._point_pub = self.create_publisher(PointStamped, '~/contact_point', EVENT_QOS)
         self._marker_pub = self.create_publisher(Marker, '~/contact_marker', EVENT_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -110,7 +120,7 @@ class CollisionDetectorNode(Node):
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_state, SENSOR_QOS, raw=True)
         self._tare = TareService(self, self.pipeline, lambda: self._settings.tare_timeout)
-        self.create_timer(self._settings.diagnostics_period, self._publish_diagnostics)
+        self.create_timer(self._settings.diagnostics_period, self._guarded_diagnostics)
 
         self._point_msg = PointStamped()  # reused: publish serializes at once
         self._marker = ContactMarker()
@@ -137,40 +147,89 @@ class CollisionDetectorNode(Node):
             # One change however many of payload.* were set together; validated already.
             self.pipeline.set_payload(config.read_payload(
                 current, self.pipeline.dynamics.description))
-        self.get_logger().info('parameters set: ' + ', '.join(
-            f'{parameter.name}={parameter.value}' for parameter in changed))
+        safety, others = parameters.describe_changes(self._values, current, names)
+        self._values = current
+        if safety:
+            self.get_logger().warning('safety settings changed at run time: ' + safety)
+        if others:
+            self.get_logger().info('parameters set: ' + others)
 
     # -- inputs -------------------------------------------------------------------------
 
+    @property
+    def fatal(self) -> Optional[str]:
+        """Why the node should be restarted (an error kept recurring), None while sound."""
+        return self._guard.fatal
+
     def _on_joint_state(self, msg: bytes):
-        self._handle_joint_state(msg)
+        self._budget.start()
+        self._guarded_joint_state(msg)
         self._drain()
 
     def _on_wrench(self, msg: bytes):
+        self._budget.start()
         # Joint states that arrived meanwhile come first: the wrench is judged with them.
         self._drain_joint_states()
-        self._handle_wrench(msg)
+        self._guarded_wrench(msg)
         self._drain()
 
     def _drain(self):
         """
-        Handle every message already queued, joint states first.
+        Handle the messages already queued, joint states first, within the wake-up's budget.
 
         rclpy's executor costs more per wake-up than the core costs per sample; taking a
         burst of queued samples in one wake-up is what lets the node keep up at kHz rates.
+        The budget bounds the burst: what is left is taken at the next wake-up, after the
+        executor served the timers and services that are ready.
         """
-        while True:
+        while self._budget.left():
             self._drain_joint_states()
-            msg = take(self._wrench_sub)
-            if msg is None:
+            taken = take_with_arrival(self._wrench_sub)
+            if taken is None:
                 return
-            self._handle_wrench(msg)
+            self._guarded_wrench(taken[0])
+            self._judged(taken[1])
+        self._budget.exhausted()
 
     def _drain_joint_states(self):
-        msg = take(self._joint_sub)
-        while msg is not None:
-            self._handle_joint_state(msg)
+        while self._budget.left():
             msg = take(self._joint_sub)
+            if msg is None:
+                return
+            self._guarded_joint_state(msg)
+
+    # -- the error boundary -------------------------------------------------------------
+
+    def _guarded_joint_state(self, data: bytes):
+        try:
+            self._handle_joint_state(data)
+        except Exception as error:  # the boundary: nothing unexpected ends the node
+            self._caught('joint state', error)
+            # The buffers may hold the message half-stored: the robot's state is unknown
+            # until fresh joint states rebuild it (the collision state is kept).
+            self.pipeline.distrust_joint_states()
+
+    def _guarded_wrench(self, data: bytes):
+        self._published = False
+        try:
+            self._handle_wrench(data)
+        except Exception as error:  # the boundary: nothing unexpected ends the node
+            self._caught('wrench sample', error)
+            if not self._published:
+                self._collision_pub.publish(cdr.BOOL_TRUE)  # unknown: unsafe
+
+    def _guarded_diagnostics(self):
+        try:
+            self._publish_diagnostics()
+        except Exception as error:  # the boundary: nothing unexpected ends the node
+            self._caught('diagnostics', error)
+
+    def _caught(self, where: str, error: Exception):
+        self._guard.caught(where, error)
+        self._diagnostics.error(self._guard.last)
+
+    def _on_deadline_missed(self, info):
+        self._diagnostics.deadlines_missed += info.total_count_change
 
     def _handle_joint_state(self, data: bytes):
         try:
@@ -195,6 +254,7 @@ class CollisionDetectorNode(Node):
         frame = self._config.sensor_frame_id or frame_id
 
         self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        self._published = True
         if result.compensated is not None:
             self._compensated_pub.publish(cdr.serialize_wrench_stamped(
                 sec, nanosec, frame, result.compensated.tolist()))
@@ -211,6 +271,14 @@ class CollisionDetectorNode(Node):
             self.get_logger().warning(f'wrench sample at {stamp:.6f} s: {result.fault}',
                                       throttle_duration_sec=LOG_THROTTLE)
 
+    def _judged(self, arrival: float):
+        """Measure how long a sample that arrived at ``arrival`` (s) waited for judgement."""
+        lag = self._lag.sample(arrival, time.time())
+        if lag > self._lag.late_after:
+            self.get_logger().warning(
+                f'falling behind the input: a wrench sample waited {lag * 1e3:.0f} ms for its '
+                'judgement', throttle_duration_sec=LOG_THROTTLE)
+
     def _handle_malformed_wrench(self, error: ValueError):
         """
         Judge a wrench message that cannot be parsed as a sample whose reading is unknown.
@@ -221,6 +289,7 @@ class CollisionDetectorNode(Node):
         """
         result = self.pipeline.process(math.nan, np.full(6, np.nan), self._config.sensor_frame_id)
         self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        self._published = True
         fault = f'malformed wrench message: {error}'
         self._diagnostics.wrench(None, '', fault)
         self.get_logger().warning(fault, throttle_duration_sec=LOG_THROTTLE)
@@ -248,8 +317,11 @@ class CollisionDetectorNode(Node):
             self._marker_pub.publish(marker)
 
     def _publish_diagnostics(self):
+        lag = self._lag
+        load = Load(cut_short=self._budget.cut_short, late=lag.late,
+                    worst_lag=lag.take_worst(), late_after=lag.late_after)
         array = self._diagnostics.report(self._active, self.pipeline.bias,
-                                         self._config.sensor_frame_id)
+                                         self._config.sensor_frame_id, load)
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)
 
@@ -269,7 +341,13 @@ def _mixed_list(argv) -> Optional[ParameterError]:
 
 
 def main(args=None) -> int:
-    """Run the node until SIGINT or SIGTERM; return the exit status (1: bad parameters)."""
+    """
+    Run the node until SIGINT or SIGTERM; return the exit status.
+
+    0 after a signal; 1 for bad arguments or parameters; :data:`EXIT_RECURRING_ERROR` when
+    an unexpected error kept recurring (a supervisor restarts the node, e.g. a launch
+    file's ``respawn=True``).
+    """
     argv = sys.argv if args is None else args
     try:
         # Signals set an event instead of raising KeyboardInterrupt inside rclpy's C calls.
@@ -292,7 +370,7 @@ def main(args=None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not stop.is_set():
+        while not stop.is_set() and node.fatal is None:
             executor.spin_once(timeout_sec=0.1)
     except ExternalShutdownException:
         pass
@@ -300,6 +378,9 @@ def main(args=None) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+    if node.fatal is not None:
+        print(f'collision_detector: {node.fatal}', file=sys.stderr)
+        return EXIT_RECURRING_ERROR
     return 0
 
 

@@ -18,7 +18,7 @@ rclpy behaviour this module relies on (Jazzy):
 """
 
 from dataclasses import dataclass
-from typing import Any, Dict, Iterable, Mapping, Optional
+from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
@@ -127,6 +127,34 @@ def read_node_settings(current: Mapping[str, Any]) -> NodeSettings:
     return NodeSettings(
         tare_timeout=read_number(current, 'tare.timeout', positive=True),
         diagnostics_period=read_number(current, 'diagnostics.period', positive=True))
+
+
+def describe_changes(old: Mapping[str, Any], new: Mapping[str, Any], names: Iterable[str]
+                     ) -> Tuple[str, str]:
+    """
+    Describe applied parameter changes as ``name: old -> new``.
+
+    Returns
+    -------
+    (str, str)
+        The changes of :data:`~collision_detector.config.SAFETY` settings (to be logged at
+        WARN: they decide what counts as a collision), and of the others; empty if none.
+
+    """
+    safety, others = [], []
+    for name in sorted(names):
+        if name in config.SPEC_BY_NAME:
+            line = f'{name}: {_shown(old.get(name))} -> {_shown(new.get(name))}'
+            (safety if name in config.SAFETY else others).append(line)
+    return ', '.join(safety), ', '.join(others)
+
+
+def _shown(value) -> str:
+    if value is None:
+        return 'not set'
+    if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
+        return '[' + ', '.join(str(v) for v in list(value)) + ']'
+    return repr(value) if isinstance(value, str) else str(value)
 
 
 def validate_change(current: Mapping[str, Any], changed: Iterable[Parameter],

@@ -1,0 +1,91 @@
+"""
+The node's work per wake-up, bounded, and how far it runs behind its input.
+
+The node takes queued samples itself, many per executor wake-up (the executor costs more
+per wake-up than the core per sample). Taking "until the queue is empty" is unbounded when
+the input outpaces the node: the timers, the parameter services and ``~/tare`` would then
+never be served. :class:`Budget` bounds a wake-up's work in time; what is still queued is
+taken at the next wake-up, after the executor has served everything else that is ready.
+
+:class:`Lag` measures how far behind the node is: from a message's arrival (the time the
+middleware received it, on the system clock) to its judgement. That is the node's own
+backlog, whatever clock the stamps come from and however the input is paced.
+"""
+
+import time
+from typing import Callable
+
+
+class Budget:
+    """
+    A time allowance for one wake-up's work.
+
+    Parameters
+    ----------
+    seconds : float
+        s of work per wake-up: at 1 kHz input, 10 ms is ten samples' worth of input but
+        about a hundred samples' worth of work, so the node keeps up with margin, and a
+        service request waits at most this long behind the input.
+    clock : callable
+        Returns monotonic seconds.
+
+    """
+
+    def __init__(self, seconds: float = 0.01, clock: Callable[[], float] = time.monotonic):
+        self.seconds = seconds
+        self._clock = clock
+        self._until = 0.0
+        self.cut_short = 0  # wake-ups that ended with input still queued
+
+    def start(self):
+        """Begin a wake-up's work."""
+        self._until = self._clock() + self.seconds
+
+    def left(self) -> bool:
+        """Whether there is time for another message in this wake-up."""
+        return self._clock() < self._until
+
+    def exhausted(self):
+        """Note that the wake-up ended on the budget, input left queued."""
+        self.cut_short += 1
+
+
+class Lag:
+    """
+    How long the node's judgements wait behind the input: arrival to judgement.
+
+    Parameters
+    ----------
+    late_after : float
+        s; a sample judged this long after its arrival is late: the node is falling behind
+        (50 ms: past any jitter of a scheduler or a garbage collection, short against a
+        stop's reaction budget).
+
+    """
+
+    def __init__(self, late_after: float = 0.05):
+        self.late_after = late_after
+        self.late = 0  # samples judged late since the start
+        self.worst = 0.0  # s, the largest lag since the last :meth:`take_worst`
+
+    def sample(self, arrival: float, now: float) -> float:
+        """
+        Take one judged sample: its arrival and the time now (s, system clock).
+
+        Returns
+        -------
+        float
+            s, how long it waited.
+
+        """
+        lag = now - arrival
+        if lag > self.late_after:
+            self.late += 1
+        if lag > self.worst:
+            self.worst = lag
+        return lag
+
+    def take_worst(self) -> float:
+        """Return the largest lag since the last call (s) and start over."""
+        worst, self.worst = self.worst, 0.0
+        return worst

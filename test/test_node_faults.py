@@ -1,0 +1,392 @@
+"""
+The node's own failure behaviour: errors contained, overload bounded, silence detectable.
+
+Over real topics on localhost with the :class:`test_node.Cell` harness (an in-process
+detector with the paper's robot, and a driver node recording every output):
+
+* an unexpected exception (injected into the pipeline or the localizer) is contained at the
+  callback boundary: the sample's flag is ``true``, the error is logged with its traceback
+  once and counted in ``/diagnostics``; one that keeps recurring makes the process exit
+  non-zero (a real process, so a supervisor can restart it);
+* a flood of wrenches does not starve ``~/tare``, the parameter services or
+  ``/diagnostics``, and the overload shows in the diagnostics;
+* the example watcher of ``doc/integration.md``, run as written against a detector process,
+  sees a missed deadline when the flags stop, and lost liveliness when the process freezes
+  or dies;
+* the safety settings are read-only, and a threshold or bias change is logged at WARN with
+  the old and the new value.
+"""
+
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+import pytest
+from rcl_interfaces.msg import Log
+import rclpy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+import ros_helpers as rh
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+import test_node as tn
+
+DOMAIN = rh.domain_id(5)
+REPO_ROOT = Path(__file__).resolve().parent.parent
+T0, DT, NAMES = tn.T0, tn.DT, tn.NAMES
+ZERO3 = (0.0, 0.0, 0.0)
+make_cell = tn.make_cell
+
+
+@pytest.fixture(scope='module')
+def context():
+    """Give the module an rclpy context of its own on an isolated domain."""
+    with rh.ros_context(DOMAIN) as ros_context:
+        yield ros_context
+
+
+class Rosout:
+    """The /rosout lines of one node, recorded by the cell's driver."""
+
+    def __init__(self, cell):
+        self.name = cell.namespace.strip('/') + '.collision_detector'
+        self.lines = []
+        cell.driver.create_subscription(
+            Log, '/rosout', self._log, QoSProfile(depth=1000,
+                                                  reliability=ReliabilityPolicy.RELIABLE))
+        time.sleep(0.3)  # the subscription matches the node's /rosout writer
+
+    def _log(self, msg):
+        if msg.name == self.name:
+            self.lines.append((msg.level, msg.msg))
+
+    def at(self, level, pattern):
+        """Return the lines at ``level`` (a Log constant) whose text matches ``pattern``."""
+        return [text for lvl, text in list(self.lines) if lvl == level
+                and re.search(pattern, text, re.S)]
+
+
+def _still(cell, start, count):
+    """Feed the still robot at q = 0 (joint states ahead, wrench at its load)."""
+    return tn.feed_static(cell, start, count, tn.static_load_at_zero())
+
+
+# -- errors at the callback boundary ------------------------------------------------------
+
+
+def test_an_error_in_the_pipeline_is_contained_and_the_sample_unsafe(make_cell):
+    cell = make_cell(diagnostics__period=0.2)
+    log = Rosout(cell)
+    tn.preroll(cell, T0)
+    stamp = _still(cell, T0, 60)
+    assert not any(cell.drain())
+    pipeline = cell.detector.pipeline
+    judge = pipeline.process
+    broken = set()
+
+    def failing(stamp, wrench, frame_id=''):
+        # Degenerate frames in a localizer raise this from np.linalg.solve.
+        if len(broken) < 30:
+            broken.add(stamp)
+            raise np.linalg.LinAlgError('Singular matrix')
+        return judge(stamp, wrench, frame_id)
+
+    pipeline.process = failing
+    first = cell.sent
+    stamp = _still(cell, stamp, 100)
+    flags = cell.drain()[first:]
+    assert len(flags) == 100, 'not one flag per wrench'
+    assert flags[:30] == [True] * 30, 'a sample that raised was not judged unsafe'
+    assert not any(flags[40:]), 'not judged normally again after the error passed'
+    assert rh.wait_for(lambda: log.at(Log.ERROR, r'LinAlgError.*Traceback'), 2.0)
+    assert len(log.at(Log.ERROR, 'Traceback')) == 1, 'the traceback is not logged once'
+    status, values = cell.diagnostic_after(len(cell.diagnostics))
+    assert values['unexpected errors'] == '30'
+    assert 'LinAlgError' in values['last unexpected error']
+    assert cell.detector.fatal is None
+    # The ERROR level covers the period of the errors; by now a clear one followed.
+    levels = [msg.status[0].level for msg in cell.diagnostics]
+    assert DiagnosticStatus.ERROR in levels
+
+
+def test_an_error_in_the_localizer_during_a_push_keeps_the_flag_true(make_cell):
+    cell = make_cell(diagnostics__period=0.2)
+    tn.preroll(cell, T0)
+    stamp = _still(cell, T0, 40)
+    localizer = cell.detector.pipeline.settled.localizer
+
+    def degenerate():
+        raise np.linalg.LinAlgError('Singular matrix')
+
+    localizer.estimate = degenerate
+    push = tn.static_load_at_zero() + [0.0, 0.0, 20.0, 0.0, 0.0, 0.0]
+    first = cell.sent
+    stamp = tn.feed_static(cell, stamp, 80, push)
+    flags = cell.drain()[first:]
+    # The first 2 ms are the debounce; from then on the collision (or the error) holds.
+    assert all(flags[5:]), 'a push with a failing localizer was not flagged throughout'
+    assert cell.detector.fatal is None
+
+
+def test_an_error_storing_a_joint_state_makes_the_state_unknown(make_cell):
+    cell = make_cell()
+    tn.preroll(cell, T0)
+    stamp = _still(cell, T0, 40)
+    pipeline = cell.detector.pipeline
+    store = pipeline.add_joint_state
+    calls = []
+
+    def failing(*args):
+        calls.append(args[0])
+        if len(calls) == 1:
+            raise ValueError('injected')
+        return store(*args)
+
+    pipeline.add_joint_state = failing
+    first = cell.sent
+    stamp = _still(cell, stamp, 100)
+    flags = cell.drain()[first:]
+    # The buffers are distrusted: unknown (fail-safe) until fresh joint states rebuild
+    # them, then judged normally.
+    assert any(flags), 'the state was not unknown after the failed joint state'
+    assert not any(flags[-20:])
+
+
+def test_a_recurring_error_ends_the_in_process_node_state(make_cell):
+    cell = make_cell()
+    guard = cell.detector._guard
+    guard.fatal_after = 0.3
+
+    def failing(stamp, wrench, frame_id=''):
+        raise RuntimeError('always')
+
+    cell.detector.pipeline.process = failing
+    stamp = T0
+    deadline = time.monotonic() + 5.0
+    while cell.detector.fatal is None and time.monotonic() < deadline:
+        stamp = _still(cell, stamp, 20)
+    assert cell.detector.fatal is not None and 'RuntimeError' in cell.detector.fatal
+    assert all(cell.drain())
+
+
+def _env():
+    env = rh.isolate(DOMAIN)
+    env['PYTHONPATH'] = os.pathsep.join(
+        p for p in (str(REPO_ROOT), env.get('PYTHONPATH', '')) if p)
+    return env
+
+
+def test_a_recurring_error_makes_the_process_exit_non_zero(tmp_path):
+    env = _env()
+    code = ('import sys\n'
+            'import numpy\n'
+            'from collision_detector import pipeline\n'
+            'def broken(self, *args, **kwargs):\n'
+            "    raise numpy.linalg.LinAlgError('Singular matrix')\n"
+            'pipeline.Pipeline.process = broken\n'
+            'from collision_detector.ros import node\n'
+            'sys.exit(node.main(sys.argv))\n')
+    log_path = tmp_path / 'detector.log'
+    with open(log_path, 'w') as log, rh.ros_context(DOMAIN) as context:
+        process = subprocess.Popen(
+            [sys.executable, '-c', code, '--ros-args', '-r', '__ns:=/exit_test',
+             '--params-file', str(tn.PAPER_ROBOT)], env=env, stdout=log,
+            stderr=subprocess.STDOUT)
+        node = rclpy.create_node('feeder', namespace='/exit_test', context=context)
+        flags = []
+        node.create_subscription(Bool, 'collision_detector/collision',
+                                 lambda msg: flags.append(msg.data), 100)
+        publisher = node.create_publisher(WrenchStamped, 'wrench', 100)
+        spinner = rh.Spinner(context, [node])
+        try:
+            stamp = T0
+            deadline = time.monotonic() + 40.0
+            while process.poll() is None and time.monotonic() < deadline:
+                publisher.publish(rh.wrench_msg(stamp, tn.static_load_at_zero()))
+                stamp += DT
+                time.sleep(DT)
+            status = process.poll()
+        finally:
+            if process.poll() is None:
+                process.kill()
+            process.wait()
+            spinner.shutdown()
+    output = log_path.read_text(errors='replace')
+    assert status == 3, f'exit status {status}:\n{output[-2000:]}'
+    assert flags and all(flags), 'a flag of a failing sample was not true'
+    assert output.count('Traceback') == 1, output[-2000:]
+    assert 'exiting for a restart' in output
+
+
+# -- overload -----------------------------------------------------------------------------
+
+
+FLOOD = """
+import sys, time
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+sys.path.insert(0, sys.argv[1])
+import ros_helpers as rh
+import test_node as tn
+rclpy.init()
+node = rclpy.create_node('flood', namespace=sys.argv[2])
+wrenches = node.create_publisher(WrenchStamped, 'wrench', 1000)
+joints = node.create_publisher(JointState, 'joint_states', 1000)
+while not wrenches.get_subscription_count():
+    time.sleep(0.01)
+stamp, count, ends = tn.T0, 0, time.monotonic() + float(sys.argv[3])
+load = tn.static_load_at_zero()
+while time.monotonic() < ends:
+    if count % 2 == 0:
+        joints.publish(rh.joint_state_msg(stamp + tn.JOINT_LEAD, tn.NAMES, (0.0,) * 3))
+    wrenches.publish(rh.wrench_msg(stamp, load))
+    stamp, count = stamp + tn.DT, count + 1
+"""
+
+
+def test_a_flood_of_wrenches_does_not_starve_the_services(make_cell):
+    cell = make_cell(diagnostics__period=0.2)
+    # The flood from a process of its own: as fast as one core publishes, far faster than
+    # the node judges.
+    flood = subprocess.Popen([sys.executable, '-c', FLOOD, str(REPO_ROOT / 'test'),
+                              cell.namespace, '60'], env=_env())
+    try:
+        assert rh.wait_for(lambda: len(cell.collisions) > 200, 30.0), 'no flood arrived'
+        moment = len(cell.diagnostics)
+        # Each answer must come while the flood still runs (an unbounded drain answers
+        # only once the input stops).
+        threshold = cell.parameters.get_parameters(['detection.force_threshold'])
+        assert rh.wait_for(threshold.done, 30.0) and flood.poll() is None, \
+            'the parameter service was not answered during the flood'
+        tare = cell.tare_client.call_async(Trigger.Request())
+        assert rh.wait_for(tare.done, 30.0) and flood.poll() is None, \
+            '~/tare was not answered during the flood'
+        assert rh.wait_for(lambda: len(cell.diagnostics) >= moment + 3, 30.0) \
+            and flood.poll() is None, '/diagnostics stopped during the flood'
+        load = cell.diagnostics[-1].status[1]
+    finally:
+        flood.kill()
+        flood.wait()
+    assert load.name == 'collision_detector: load'
+    values = {entry.key: entry.value for entry in load.values}
+    # The overload is visible: wake-ups ended on the budget, samples lost in the queue.
+    assert int(values['wake-ups cut short (input left queued)']) > 0, values
+    assert int(values['dropped samples (stamp gaps)']) > 0, values
+    assert cell.get_param('tare.samples') == 100
+
+
+# -- silence is detectable downstream -----------------------------------------------------
+
+
+def _doc_watcher():
+    """Run the example subscriber of doc/integration.md as written; return its class."""
+    text = (REPO_ROOT / 'doc' / 'integration.md').read_text()
+    blocks = re.findall(r'```python\n(.*?)```', text, re.S)
+    example = [block for block in blocks if 'class CollisionWatch' in block]
+    assert len(example) == 1
+    namespace = {}
+    exec(compile(example[0], 'doc/integration.md', 'exec'), namespace)
+    return namespace['CollisionWatch']
+
+
+def test_the_documented_watcher_sees_a_stall_and_a_death(tmp_path):
+    # The detector in a process of its own: DDS asserts a writer's automatic liveliness
+    # towards other participants (a process), which is what a consumer is.
+    watch_class = _doc_watcher()
+    log_path = tmp_path / 'detector.log'
+    with open(log_path, 'w') as log, rh.ros_context(DOMAIN) as context:
+        process = subprocess.Popen(
+            [sys.executable, '-m', 'collision_detector.ros.node', '--ros-args', '-r',
+             '__ns:=/watched', '--params-file', str(tn.PAPER_ROBOT)], env=_env(),
+            stdout=log, stderr=subprocess.STDOUT)
+        node = rclpy.create_node('bridge', namespace='/watched', context=context)
+        watch = watch_class(node, topic='/watched/collision_detector/collision',
+                            deadline=0.05, lease=0.5)
+        wrenches = node.create_publisher(WrenchStamped, 'wrench', 100)
+        joints = node.create_publisher(JointState, 'joint_states', 100)
+        spinner = rh.Spinner(context, [node])
+        clock = {'stamp': T0}
+
+        def feed(seconds):
+            """Feed the still robot in real time; return whether the watcher saw it safe."""
+            safe = False
+            ends = time.monotonic() + seconds
+            while time.monotonic() < ends:
+                stamp = clock['stamp']
+                joints.publish(rh.joint_state_msg(stamp + tn.JOINT_LEAD, NAMES, ZERO3))
+                wrenches.publish(rh.wrench_msg(stamp, tn.static_load_at_zero()))
+                clock['stamp'] = stamp + DT
+                time.sleep(DT)
+                safe = safe or watch.safe
+            return safe
+
+        try:
+            assert rh.wait_for(lambda: watch.alive, 30.0), \
+                'liveliness never asserted:\n' + log_path.read_text()[-2000:]
+            assert feed(1.0), 'the watcher never saw the clear flags'
+            # The sensor stops, so does ~/collision: a missed deadline, unsafe.
+            assert rh.wait_for(lambda: watch.deadlines_missed > 0 and not watch.safe, 2.0)
+            assert watch.alive
+            assert feed(0.5), 'not safe again once the flags came back'
+            missed = watch.deadlines_missed
+            # The node freezes (a stall of the whole process): deadline, then liveliness.
+            process.send_signal(signal.SIGSTOP)
+            feed(0.1)
+            assert rh.wait_for(lambda: watch.deadlines_missed > missed and not watch.safe,
+                               2.0), 'a frozen node was not seen'
+            assert rh.wait_for(lambda: not watch.alive, 3.0), 'liveliness kept while frozen'
+            process.send_signal(signal.SIGCONT)
+            assert rh.wait_for(lambda: watch.alive, 5.0)
+            # The node dies: liveliness lost for good.
+            assert feed(0.5)
+            process.kill()
+            assert rh.wait_for(lambda: not watch.alive and not watch.safe, 3.0), \
+                'the watcher did not see the detector die'
+        finally:
+            if process.poll() is None:
+                process.send_signal(signal.SIGCONT)
+                process.kill()
+            process.wait()
+            spinner.shutdown()
+
+
+def test_the_collision_publisher_offers_deadline_and_liveliness(make_cell):
+    cell = make_cell()
+    topic = f'{cell.namespace}/collision_detector/collision'
+    info = cell.driver.get_publishers_info_by_topic(topic)
+    assert len(info) == 1
+    qos = info[0].qos_profile
+    assert 0 < qos.deadline.nanoseconds <= 20_000_000
+    assert 0 < qos.liveliness_lease_duration.nanoseconds <= 500_000_000
+    assert qos.liveliness == rclpy.qos.LivelinessPolicy.AUTOMATIC
+
+
+# -- safety settings ----------------------------------------------------------------------
+
+
+def test_safety_settings_are_read_only_and_changes_logged(make_cell):
+    cell = make_cell()
+    log = Rosout(cell)
+    for name, value in (('fail_safe', False), ('sensor.saturation', [1e6] * 6)):
+        result = cell.set_params(**{name.replace('.', '__'): value})[0]
+        assert not result.successful and 'read-only' in result.reason, name
+    assert cell.get_param('fail_safe') is True
+    assert cell.set_params(detection__force_threshold=[1.0, 2.0, 3.0])[0].successful
+    assert cell.set_params(sensor__bias=[0.5, 0.0, 0.0, 0.0, 0.0, 0.0])[0].successful
+    assert rh.wait_for(lambda: len(log.at(Log.WARN, 'safety settings changed')) == 2, 2.0)
+    threshold, bias = log.at(Log.WARN, 'safety settings changed')
+    assert 'detection.force_threshold: [0.4923, 0.4923, 0.4923] -> [1.0, 2.0, 3.0]' \
+        in threshold
+    assert 'sensor.bias: not set -> [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]' in bias
+    assert cell.set_params(payload__mass=0.5)[0].successful
+    assert rh.wait_for(lambda: log.at(Log.INFO, r'payload\.mass: 0\.0 -> 0\.5'), 2.0)
+    assert len(log.at(Log.WARN, 'safety settings changed')) == 2
