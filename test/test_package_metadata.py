@@ -16,9 +16,8 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 # Python modules whose rosdep key is not their own name.
 ROSDEP_KEY = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'pytest': 'python3-pytest',
               'hypothesis': 'python3-hypothesis', 'pinocchio': 'pinocchio'}
-# Imported by the tests but part of this repository (helpers, the package, the benchmarks).
-LOCAL = {'collision_detector', 'ros_helpers', 'seed_oracle', 'test_node', 'test_pipeline',
-         'bench', 'urdf_helpers'}
+# Part of this repository: the package, the benchmarks, and the tests' own modules.
+LOCAL = {'collision_detector', 'bench'} | {path.stem for path in (REPO_ROOT / 'test').glob('*.py')}
 
 
 def imported_modules(paths):
