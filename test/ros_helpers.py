@@ -8,6 +8,10 @@ Every process touching DDS must stay on this host and on a domain of its own:
 
 from contextlib import contextmanager
 import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -16,6 +20,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
+
+REPO_ROOT = str(Path(__file__).resolve().parent.parent)
 
 
 def domain_id(offset: int) -> int:
@@ -131,3 +137,57 @@ def joint_state_msg(stamp: float, names, positions, velocities=()) -> JointState
     msg.position = [float(v) for v in positions]
     msg.velocity = [float(v) for v in velocities]
     return msg
+
+
+def start_node(domain: int, args, cwd=None) -> subprocess.Popen:
+    """Start the detector node as a user does (``python -m``), ``--ros-args`` + ``args``."""
+    env = isolate(domain)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH', '')) if p)
+    env['PYTHONUNBUFFERED'] = '1'
+    return subprocess.Popen(
+        [sys.executable, '-m', 'collision_detector.ros.node', '--ros-args', *args],
+        env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def outcomes(procs: dict, timeout: float = 90.0) -> dict:
+    """Wait for started nodes (name -> Popen); return name -> (returncode, stderr)."""
+    results = {}
+    deadline = time.monotonic() + timeout
+    for case, proc in procs.items():
+        try:
+            _, err = proc.communicate(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+            err = f'still running after {timeout:g} s\n' + err
+        results[case] = (proc.returncode, err)
+    return results
+
+
+def assert_refused(outcome, name: str):
+    """Check a node's exit: status 1, no traceback, one line naming parameter ``name``."""
+    returncode, err = outcome
+    assert returncode == 1, err
+    assert 'Traceback' not in err, err
+    lines = [line for line in err.splitlines() if line.startswith('collision_detector:')]
+    assert len(lines) == 1, err
+    assert f"invalid parameter '{name}'" in lines[0], err
+
+
+def start_line_then_sigint(proc: subprocess.Popen, text: str, timeout: float = 60.0) -> str:
+    """Wait for the node's stderr line containing ``text``, stop it by SIGINT; return it."""
+    try:
+        started = time.monotonic()
+        line = ''
+        while text not in line:
+            line = proc.stderr.readline()
+            assert line and time.monotonic() - started < timeout, 'the node did not start'
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20.0)
+        assert proc.returncode == 0, err
+        assert 'Traceback' not in err, err
+        return line
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()

@@ -8,12 +8,7 @@ isolated DDS domain.
 
 import copy
 import math
-import os
 from pathlib import Path
-import signal
-import subprocess
-import sys
-import time
 
 import pytest
 import ros_helpers as rh
@@ -59,19 +54,8 @@ BROKEN = [
 ]
 
 
-def _env():
-    env = rh.isolate(DOMAIN)
-    env['PYTHONPATH'] = os.pathsep.join(
-        p for p in (str(REPO_ROOT), env.get('PYTHONPATH', '')) if p)
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
-
-
 def _start(params_file):
-    return subprocess.Popen(
-        [sys.executable, '-m', 'collision_detector.ros.node', '--ros-args', '--params-file',
-         str(params_file)],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return rh.start_node(DOMAIN, ['--params-file', str(params_file)])
 
 
 @pytest.fixture(scope='module')
@@ -86,47 +70,19 @@ def runs(tmp_path_factory):
         path = folder / (case.replace(' ', '_') + '.yaml')
         path.write_text(yaml.safe_dump(broken))
         procs[case] = _start(path)
-    outcomes = {}
     # Generous: the processes start side by side, each importing rclpy and Pinocchio, on a
     # machine that may be busy; only a node that never exits runs into it.
-    deadline = time.monotonic() + 90.0
-    for case, proc in procs.items():
-        try:
-            _, err = proc.communicate(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            _, err = proc.communicate()
-            err = 'still running after 90 s\n' + err
-        outcomes[case] = (proc.returncode, err)
-    return outcomes
+    return rh.outcomes(procs, timeout=90.0)
 
 
 @pytest.mark.parametrize('case, name, value', BROKEN, ids=[case for case, _, _ in BROKEN])
 def test_broken_params_file_is_refused(runs, case, name, value):
-    returncode, err = runs[case]
-    assert returncode == 1, err
-    assert 'Traceback' not in err, err
-    lines = [line for line in err.splitlines() if line.startswith('collision_detector:')]
-    assert len(lines) == 1, err
-    assert f"invalid parameter '{name}'" in lines[0], err
+    rh.assert_refused(runs[case], name)
 
 
 def test_valid_params_file_starts_and_stops_on_sigint():
     proc = _start(PAPER_ROBOT)
-    try:
-        started = time.monotonic()
-        line = ''
-        while 'robot with 3 joints' not in line:
-            line = proc.stderr.readline()
-            assert line and time.monotonic() - started < 20.0, 'the node did not start'
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=10.0)
-        assert proc.returncode == 0, err
-        assert 'Traceback' not in err, err
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    rh.start_line_then_sigint(proc, 'robot with 3 joints')
 
 
 def test_empty_optional_arrays_and_saturation_from_a_file(tmp_path):

@@ -63,6 +63,7 @@ class Diagnostics:
         self.last_fault = ''
         self.last_joint_problem = ''
         self.last_contact = None
+        self.payload = 'none'
         self.faulted = False
         self.errors = 0
         self.last_error = ''
@@ -208,6 +209,7 @@ class Diagnostics:
             ('last unexpected error', self.last_error or 'none'),
             ('samples processed', str(self.samples)),
             ('bias (N, N m)', _vector(bias)),
+            ('payload in use', self.payload),
         ]
         if contact is None:
             entries.append(('last contact point (m)', 'none'))
@@ -224,3 +226,12 @@ class Diagnostics:
 
 def _vector(values) -> str:
     return '[' + ', '.join(f'{v:.4f}' for v in values) + ']'
+
+
+def payload_text(payload, frame: str) -> str:
+    """Describe a payload as given (:class:`RigidBody` in ``frame``; '' the last link's)."""
+    if payload.mass == 0.0:
+        return 'none'
+    inertia = payload.inertia[np.triu_indices(3)]
+    return (f'{payload.mass:.4g} kg, centre of mass {_vector(payload.com)} m, inertia '
+            f'{_vector(inertia)} kg m^2 in {frame or "the last link frame"}')

@@ -45,7 +45,7 @@ from visualization_msgs.msg import Marker
 
 from . import cdr
 from . import parameters
-from .diagnostics import Diagnostics, Load
+from .diagnostics import Diagnostics, Load, payload_text
 from .guard import ErrorGuard
 from .marker import ContactMarker
 from .overload import Budget, Lag
@@ -125,6 +125,8 @@ class CollisionDetectorNode(Node):
         self._point_msg = PointStamped()  # reused: publish serializes at once
         self._marker = ContactMarker()
         self._diagnostics = Diagnostics()
+        self._diagnostics.payload = payload_text(config.read_payload(current),
+                                                 current['payload.frame'])
         self._active = False
         self.get_logger().info(
             f'robot with {description.n} joints ({", ".join(description.joint_names)}), '
@@ -147,6 +149,8 @@ class CollisionDetectorNode(Node):
             # One change however many of payload.* were set together; validated already.
             self.pipeline.set_payload(config.read_payload(
                 current, self.pipeline.dynamics.description))
+            self._diagnostics.payload = payload_text(config.read_payload(current),
+                                                     current['payload.frame'])
         safety, others = parameters.describe_changes(self._values, current, names)
         self._values = current
         if safety:
