@@ -161,6 +161,16 @@ class CollisionDetector:
         """
         self._settled.update(stamp, excess, calm, self.config.excess_scale)
 
+    def beyond_range(self, stamp: float):
+        """
+        Take a reading beyond the sensor's range at ``stamp`` (s): a collision at once.
+
+        No debounce (a clipped reading is no number to weigh against noise), and the
+        release time counts from the next reading within range.
+        """
+        self._immediate.update(stamp, math.inf, False, self.config.excess_scale)
+        self.active = True
+
     def update(self, stamp: float, excess: float, calm: bool) -> bool:
         """
         Take one sample of the immediate stream and decide.

@@ -23,6 +23,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from .model.geometry import skew
+
 
 @dataclass(frozen=True)
 class LocalizationConfig:
@@ -470,10 +472,29 @@ class ProjectionLocalizer:
         point, zeta = seed_projection(wrenches[first], latest)
         link, distance = nearest_link(self.skeletons, self._poses, point)
         pose = self._poses[link]
+        conditioning, well_conditioned = self._judge(wrenches[first], latest, zeta)
         return ContactEstimate(point=point, link_point=pose[:3, :3].T @ (point - pose[:3, 3]),
-                               force=latest[:3].copy(), link=link,
-                               residual=zeta, conditioning=float(sines[first]),
-                               well_conditioned=True, distance_to_link=distance, frames=2)
+                               force=latest[:3].copy(), link=link, residual=zeta,
+                               conditioning=conditioning, well_conditioned=well_conditioned,
+                               distance_to_link=distance, frames=2)
+
+    def _judge(self, wrench_1: np.ndarray, wrench_2: np.ndarray, zeta: float
+               ) -> Tuple[float, bool]:
+        """
+        Conditioning of the two frames' equations and whether they fix the point.
+
+        As the least-squares method judges its frames: the equations P × F_k = M_k stacked
+        have the normal matrix N = Σ [F_k]×ᵀ [F_k]×; the point is fixed along the weakest
+        direction to noise / sqrt(λ_min(N)), the noise being the larger of the frames' own
+        residual ζ (lines that do not meet: the contact moved, or the model is off) and the
+        moment noise floor. Well conditioned when that is within ``max_line_uncertainty``.
+        """
+        normal = sum(skew(f).T @ skew(f) for f in (wrench_1[:3], wrench_2[:3]))
+        values = np.linalg.eigvalsh(normal)
+        conditioning = math.sqrt(max(values[0], 0.0) / max(values[2], 1e-300))
+        noise = max(zeta, self.config.moment_noise)
+        line_sigma = noise / math.sqrt(max(values[0], 1e-30))
+        return conditioning, line_sigma <= self.config.max_line_uncertainty
 
 
 PLANES = {'XOY': (0, 1), 'XOZ': (0, 2), 'YOZ': (2, 1)}

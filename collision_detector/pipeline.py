@@ -61,6 +61,12 @@ class PipelineConfig:
         Samples averaged by a tare.
     max_pending : int
         Samples waiting for the settled stage at most (bounded memory).
+    jump_back_samples : int
+        Consecutive wrench samples stamped more than ``joint_state.timeout`` before the
+        last one judged that mean time itself jumped back (simulated time looping) and
+        reset the buffers; fewer are strays (a second publisher, a bag played on the
+        side), each refused as a fault. Ten: 10 ms at 1 kHz, a delay a loop's restart
+        does not notice, far more strays in a row than a second source interleaves.
 
     """
 
@@ -73,6 +79,7 @@ class PipelineConfig:
     bias: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tare_samples: int = 100
     max_pending: int = 200
+    jump_back_samples: int = 10
 
 
 @dataclass(frozen=True)
@@ -140,6 +147,8 @@ class Pipeline:
         self.tare = Tare(config.tare_samples)
         self.bias = np.array(config.bias, dtype=float)
         self._last_stamp = -math.inf
+        self._jumped_back = 0  # consecutive wrench samples stamped far before the last
+        self._tare_since = -math.inf  # s; a tare takes the samples stamped after this
         self._thresholds = config.detection.thresholds
 
     def reconfigure(self, config: PipelineConfig, bias_changed: bool = False):
@@ -182,6 +191,7 @@ class Pipeline:
         self.detector.reset()
         self.settled.reset()
         self._last_stamp = -math.inf
+        self._jumped_back = 0
 
     def distrust_joint_states(self):
         """
@@ -219,6 +229,9 @@ class Pipeline:
         """
         Average the next samples of measured - predicted as the new bias.
 
+        The samples are taken as they settle (predicted from the centred q̈ estimate), so a
+        tare during motion does not take the causal estimate's lag into the bias.
+
         Returns
         -------
         str or None
@@ -228,6 +241,7 @@ class Pipeline:
         """
         if self.detector.active:
             return 'a collision is active'
+        self._tare_since = self._last_stamp
         return self.tare.start()
 
     def cancel_tare(self, reason: str) -> Optional[Tuple[bool, str]]:
@@ -251,18 +265,18 @@ class Pipeline:
         config = self.config
         wrench = np.asarray(wrench, dtype=float)
         fault = self._input_fault(stamp, wrench, frame_id)
-        if fault is None and self._time_jumped_back(stamp, self._last_stamp):
-            self.reset()  # simulated time looped (a bag replayed): start over
-        elif fault is None and stamp <= self._last_stamp:
-            fault = f'wrench stamp {stamp:.6f} s does not advance (last {self._last_stamp:.6f} s)'
+        if fault is None:
+            fault = self._stamp_fault(stamp)
         if fault is not None:
             return self._unknown(stamp, fault)
         if config.saturation is not None and (np.abs(wrench) >= config.saturation).any():
-            # The reading is clipped: the true load is unknown and at least this large.
-            active = self.detector.update(stamp, math.inf, False)
-            return SampleResult(stamp=stamp, collision=True,
-                                contact=self.settled.contact() if active else None,
-                                fault='sensor saturated', onset=False)
+            # The reading is clipped: the true load is unknown and at least this large, a
+            # collision at once (no debounce: no number to weigh); its stamp is judged.
+            was_active = self.detector.active
+            self._last_stamp = stamp
+            self.detector.beyond_range(stamp)
+            return SampleResult(stamp=stamp, collision=True, contact=self.settled.contact(),
+                                fault='sensor saturated', onset=not was_active)
         predicted, widening = self.predictor.immediate(stamp)
         if predicted is None:
             # Not judged: its stamp does not move the clock (a stamp far ahead would make
@@ -276,17 +290,38 @@ class Pipeline:
 
         was_active = self.detector.active
         self.settled.add(stamp, wrench)
-        self.settled.run(self.bias, self._thresholds, release_ratio)
+        settled = self.settled.run(self.bias, self._thresholds, release_ratio)
         active = self.detector.update(stamp, excess, calm)
         if not active:
             self.settled.end_contact()
         tare = None
         if self.tare.running:
-            tare = self._tare_step(wrench - predicted, active)
+            tare = self._tare_step(settled, active)
         return SampleResult(stamp=stamp, collision=active, compensated=compensated,
                             thresholds=thresholds,
                             contact=self.settled.contact() if active else None,
                             onset=active and not was_active, tare=tare)
+
+    def _stamp_fault(self, stamp: float) -> Optional[str]:
+        """
+        Say what is wrong with a valid reading's stamp, if anything; reset on a time loop.
+
+        A stamp far before the last one judged is a stray until ``jump_back_samples`` of
+        them come in a row (or the joint states jumped back too, which resets at once).
+        """
+        last = self._last_stamp
+        if not self._time_jumped_back(stamp, last):
+            self._jumped_back = 0
+            if stamp <= last:
+                return f'wrench stamp {stamp:.6f} s does not advance (last {last:.6f} s)'
+            return None
+        self._jumped_back += 1
+        if self._jumped_back >= self.config.jump_back_samples:
+            self.reset()  # simulated time looped (a bag replayed): start over
+            return None
+        return (f'wrench stamp {stamp:.6f} s is {last - stamp:.3f} s before the last '
+                f'({self._jumped_back} in a row; {self.config.jump_back_samples} mean time '
+                'jumped back)')
 
     def _input_fault(self, stamp: float, wrench: np.ndarray, frame_id: str) -> Optional[str]:
         """Say what makes a reading unusable in itself (frame, values, stamp), if anything."""
@@ -306,11 +341,23 @@ class Pipeline:
         return SampleResult(stamp=stamp, collision=self.config.fail_safe or active,
                             contact=self.settled.contact() if active else None, fault=fault)
 
-    def _tare_step(self, offset: np.ndarray, active: bool) -> Optional[Tuple[bool, str]]:
+    def _tare_step(self, settled: Tuple[Tuple[float, np.ndarray], ...], active: bool
+                   ) -> Optional[Tuple[bool, str]]:
+        """
+        Feed the tare the samples settled now that were stamped after it started.
+
+        Settled samples, not the immediate ones: their load comes from the centred q̈
+        estimate, while the causal one lags by its window where q̈ changes, and that lag
+        (tenths of a N m at a change of acceleration) would go into the bias. The tare
+        thus ends a look-ahead later.
+        """
         if active:
             return self.tare.cancel('a collision started during the tare')
-        finished = self.tare.add(offset)
-        if finished is None:
-            return None
-        outcome, self.bias = finished
-        return outcome
+        for stamp, compensated in settled:
+            if stamp <= self._tare_since:
+                continue
+            finished = self.tare.add(compensated + self.bias)  # measured - predicted
+            if finished is not None:
+                outcome, self.bias = finished
+                return outcome
+        return None

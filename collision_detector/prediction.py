@@ -249,6 +249,25 @@ class LoadPredictor:
         """Link placements (n + 1, 4, 4) at the newest joint state, None before one."""
         return self.poses(self._immediate[-1]) if self._immediate else None
 
+    def settled_poses(self, stamp: float) -> Optional[np.ndarray]:
+        """
+        Link placements (n + 1, 4, 4) at a wrench stamp among the settled predictions.
+
+        q is interpolated linearly between the two predictions around ``stamp`` (s), off
+        by at most |q̈| Δt² / 8 (0.1 mrad at 10 rad/s² and 100 Hz joint states), where the
+        nearest one's pose is off by up to |q̇| Δt / 2 (5 mm at 1 m/s and 100 Hz). None
+        outside them.
+        """
+        settled = self._settled
+        k = 1
+        while k < len(settled) and settled[k].stamp < stamp:
+            k += 1
+        if k >= len(settled) or settled[k - 1].stamp > stamp:
+            return None
+        before, after = settled[k - 1], settled[k]
+        weight = (stamp - before.stamp) / (after.stamp - before.stamp)
+        return self.dynamics.sensor_M_links(before.q + weight * (after.q - before.q))
+
     def poses(self, prediction: Prediction) -> np.ndarray:
         """Link placements (n + 1, 4, 4) in the sensor frame at a prediction's stamp."""
         if prediction.poses is None:

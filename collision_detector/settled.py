@@ -10,7 +10,7 @@ little later instead of never), and feed the localizer: it sees only settled sam
 from collections import deque
 from dataclasses import replace
 import math
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -62,17 +62,29 @@ class SettledStage:
         """Queue a sample (s; (6,) measured N, N m) for its settled judgement."""
         self._pending.append((stamp, wrench))
 
-    def run(self, bias: np.ndarray, thresholds: np.ndarray, release_ratio: float):
-        """Judge the queued samples the settled predictions now cover; feed the localizer."""
+    def run(self, bias: np.ndarray, thresholds: np.ndarray, release_ratio: float
+            ) -> Tuple[Tuple[float, np.ndarray], ...]:
+        """
+        Judge the queued samples the settled predictions now cover; feed the localizer.
+
+        Returns
+        -------
+        tuple of (float, numpy.ndarray)
+            (stamp (s), (6,) settled compensated wrench [N, N m]) of each sample judged now,
+            oldest first.
+
+        """
         predictor, pending = self._predictor, self._pending
         added = None
+        published = []
         while pending and pending[0][0] <= predictor.settled_until:
             stamp, wrench = pending.popleft()
             settled = predictor.settled(stamp)
             if settled is None:
                 continue
-            load, widening, nearest = settled
+            load, widening, _ = settled
             compensated = wrench - load - bias
+            published.append((stamp, compensated))
             excess, self.calm = judge(compensated, thresholds + widening, thresholds,
                                       release_ratio)
             self._detector.update_settled(stamp, excess, self.calm)
@@ -81,7 +93,8 @@ class SettledStage:
                 self.localizer.reset()
                 self._localizing = True
             if self._localizing:
-                self.localizer.add(stamp, compensated, predictor.poses(nearest))
+                # At the sample's own stamp: between two joint states a link moves.
+                self.localizer.add(stamp, compensated, predictor.settled_poses(stamp))
                 added = stamp
         if added is not None and (self._estimate is None or added >= self._estimated_at
                                   + self.localizer.config.estimate_period - 1e-9):
@@ -89,6 +102,7 @@ class SettledStage:
             # with the link at every joint state.
             self._estimate = self.localizer.estimate()
             self._estimated_at = added
+        return tuple(published)
 
     def end_contact(self):
         """Drop the estimate once the collision is over and the settled stream calm."""

@@ -390,3 +390,54 @@ def test_safety_settings_are_read_only_and_changes_logged(make_cell):
     assert cell.set_params(payload__mass=0.5)[0].successful
     assert rh.wait_for(lambda: log.at(Log.INFO, r'payload\.mass: 0\.0 -> 0\.5'), 2.0)
     assert len(log.at(Log.WARN, 'safety settings changed')) == 2
+
+
+def test_setting_the_bias_to_its_configured_value_undoes_a_tare(make_cell):
+    cell = make_cell(tare__samples=50)
+    offset = np.array([0.2, -0.1, 0.15, 0.01, 0.0, -0.02])  # below the thresholds
+    reading = tn.static_load_at_zero() + offset
+    clock = {'t': T0}
+
+    def feed(count=1):
+        clock['t'] = tn.feed_static(cell, clock['t'], count, reading)
+
+    tn.preroll(cell, T0)
+    feed(40)
+    done = cell.tare(feed=feed)
+    assert done.success, done.message
+    # sensor.bias is not given (zeros): setting it to zeros is a change to its configured
+    # value, and it must replace the tare's bias.
+    assert cell.set_params(sensor__bias=[0.0] * 6)[0].successful
+    sent = cell.sent
+    feed(30)
+    cell.drain()
+    assert rh.wait_for(lambda: len(cell.compensated) == cell.sent, 2.0)
+    for msg in cell.compensated[sent:]:
+        force, torque = msg.wrench.force, msg.wrench.torque
+        got = np.array([force.x, force.y, force.z, torque.x, torque.y, torque.z])
+        np.testing.assert_allclose(got, offset, atol=1e-6)
+
+
+def test_saturation_flag_edge_log_count_and_marker_agree(make_cell):
+    saturation = [60.0, 60.0, 100.0, 20.0, 20.0, 20.0]  # at q = 0 the robot loads 88 N, 10.7 N m
+    cell = make_cell(diagnostics__period=0.2, sensor__saturation=saturation)
+    log = Rosout(cell)
+    tn.preroll(cell, T0)
+    stamp = _still(cell, T0, 40)
+    clipped = tn.static_load_at_zero()
+    clipped[2] = -100.0
+    first = cell.sent
+    stamp = tn.feed_static(cell, stamp, 1, clipped)
+    stamp = _still(cell, stamp, 100)  # past the release time
+    flags = cell.drain()[first:]
+    assert flags[0], 'the saturated sample was not a collision'
+    assert not any(flags[-20:])
+    # The one saturated sample started a collision: the edge is logged, counted, and its
+    # end clears the marker.
+    saturated_at = f'{T0 + first * DT:.6f}'
+    assert rh.wait_for(lambda: log.at(Log.INFO, f'collision at {saturated_at}'), 2.0), \
+        log.lines[-5:]
+    assert rh.wait_for(lambda: log.at(Log.INFO, 'collision ended'), 2.0)
+    status, values = cell.diagnostic_after(len(cell.diagnostics))
+    assert values['collision count'] == '1'
+    assert any(marker.action == marker.DELETE for marker in cell.markers)

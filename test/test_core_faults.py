@@ -1,0 +1,309 @@
+"""
+The core's failure behaviour under real timing, without ROS: each case injects one fault.
+
+* a tare during a bang-bang motion takes the settled samples (centred q̈), so the q̈ lag of
+  the immediate estimate at each switch does not go into the bias;
+* setting the configured bias replaces the bias, also to the value it already has;
+* a saturated reading is a collision at once, with the detector's state agreeing, and its
+  stamp is judged like any other (a repeat is refused);
+* one wrench stamped far in the past is a stray, refused without a reset; only a sustained
+  jump back resets the buffers;
+* the localizer sees each frame at the pose of its own stamp, not the nearest joint
+  state's; the projection method says when two frames do not fix the point.
+
+Oracles: the robot's exact load from RobotDynamics at the analytic trajectory's q, q̇, q̈;
+the poses from forward kinematics at the exact q of each stamp; contacts added as
+[F, P × F] at a known point.
+"""
+
+import math
+
+from collision_detector.detection import DetectionConfig
+from collision_detector.localization import LocalizationConfig
+from collision_detector.localization import ProjectionLocalizer
+import numpy as np
+import pytest
+import test_pipeline as tp
+
+OFFSET = np.array([0.3, -0.2, 0.15, 0.02, -0.015, 0.01])  # N and N m, a sensor's offset
+
+
+def _feed(pipelines, dynamics, motion, start, count, load_offset, tare_at=None):
+    """
+    Feed ``pipelines`` in real-time order from ``start`` (s); return results and outcome.
+
+    Joint states at 500 Hz, each as soon as it is stamped, and wrenches at 1 kHz (the
+    robot's exact load plus ``load_offset``); a tare starts on the first pipeline at
+    ``tare_at`` (s). Returns the results of each pipeline and the tare's outcome.
+    """
+    names = dynamics.description.joint_names
+    results = [[] for _ in pipelines]
+    outcome = None
+    for k in range(count):
+        t = start + 0.001 * k
+        if k % 2 == 0:
+            q, dq, _ = motion(t + 0.00037)
+            for pipeline in pipelines:
+                pipeline.add_joint_state(t + 0.00037, names, q, dq)
+        if tare_at is not None and abs(t - tare_at) < 1e-6:
+            assert pipelines[0].start_tare() is None
+        q, dq, ddq = motion(t)
+        wrench = dynamics.sensor_wrench(q, dq, ddq) + load_offset
+        for pipeline, kept in zip(pipelines, results):
+            kept.append(pipeline.process(t, wrench))
+        if results[0][-1].tare is not None:
+            outcome = results[0][-1].tare
+    return results, outcome
+
+
+def _tare(pipeline, dynamics, motion, start, load_offset, count):
+    """Tare while ``motion`` plays from ``start`` (s); return the new bias."""
+    _, outcome = _feed([pipeline], dynamics, motion, start, count, load_offset, start)
+    assert outcome is not None and outcome[0], outcome
+    return pipeline.bias.copy()
+
+
+def _bang_bang(n, acceleration, period):
+    """Return q, q̇, q̈ at t of a bang-bang motion: q̈ = ±a, switching every ``period`` s."""
+    a = np.asarray(acceleration, dtype=float)
+    centre = np.array([0.2, -0.5, 0.7])[:n]
+
+    def motion(t):
+        phase = (t % (2.0 * period)) / period  # in [0, 2)
+        # q̇ swings between ∓a P / 2; q comes back to the centre after each half period.
+        if phase < 1.0:
+            tau = phase * period
+            return (centre - 0.5 * a * period * tau + 0.5 * a * tau * tau,
+                    a * tau - 0.5 * a * period, a)
+        tau = (phase - 1.0) * period
+        return (centre + 0.5 * a * period * tau - 0.5 * a * tau * tau,
+                0.5 * a * period - a * tau, -a)
+    return motion
+
+
+def test_bang_bang_motion_is_continuous():
+    motion = _bang_bang(3, (6.0, -8.0, 10.0), 0.05)
+    for t in np.arange(0.0, 0.3, 0.0001):
+        q0, dq0, ddq0 = motion(t)
+        q1, dq1, _ = motion(t + 1e-6)
+        assert np.abs((q1 - q0) / 1e-6 - dq0).max() < 1e-4
+        if (t + 1e-6) % 0.05 > 1e-6:  # not across a switch of q̈
+            assert np.abs((dq1 - dq0) / 1e-6 - ddq0).max() < 1e-6
+
+
+def test_tare_during_bang_bang_motion_takes_the_settled_samples(paper_params):
+    # q̈ switches every 100 ms between ±(6, 8, 10) rad/s^2: at each switch the causal q̈
+    # estimate lags by its window, the centred one does not. The tare's 100 samples hold
+    # one switch (over a whole cycle the lag's errors would cancel).
+    # A step of q̈ is beyond any jerk bound, so the immediate check may flag it: thresholds
+    # far above the lag keep the tare from being cancelled (it is the bias that counts).
+    loose = DetectionConfig(force_threshold=np.full(3, 50.0), torque_threshold=np.full(3, 5.0))
+    dynamics, pipeline = tp._setup(paper_params, tare_samples=100, detection=loose)
+    _, reference = tp._setup(paper_params, detection=loose)
+    motion = _bang_bang(3, (6.0, -8.0, 10.0), 0.1)
+    start, tare_at = 1.0, 1.13
+    (_, untared), outcome = _feed([pipeline, reference], dynamics, motion, start, 400,
+                                  OFFSET, tare_at)
+    assert outcome is not None and outcome[0], outcome
+    error = np.abs(pipeline.bias - OFFSET)
+    # What the immediate (causal) load would have put into the bias over the same
+    # samples: the mean of measured - immediate prediction, less the true offset.
+    immediate = [r.compensated for r in untared if r.stamp >= tare_at - 1e-9][:100]
+    immediate_error = np.abs(np.mean(immediate, axis=0) - OFFSET)
+    assert immediate_error[3:].max() > 0.05, 'the motion does not exercise the q̈ lag'
+    assert np.all(error[:3] < 0.1 * immediate_error[:3] + 0.005), (error, immediate_error)
+    assert np.all(error[3:] < 0.1 * immediate_error[3:] + 0.001), (error, immediate_error)
+
+
+def test_setting_the_bias_replaces_it_also_to_its_current_value(paper_params):
+    dynamics, pipeline, q, _ = tp._still_paper(paper_params, tare_samples=20)
+    bias = _tare(pipeline, dynamics, tp._still(q), 1.0, OFFSET, 200)
+    np.testing.assert_allclose(bias, OFFSET, atol=1e-9)
+    # The configured bias is zeros (not given); setting it again to zeros undoes the tare.
+    assert not pipeline.config.bias.any()
+    pipeline.reconfigure(pipeline.config, bias_changed=True)
+    np.testing.assert_array_equal(pipeline.bias, np.zeros(6))
+    # Another change (a threshold) keeps the tare's bias.
+    pipeline.bias = bias.copy()
+    pipeline.reconfigure(pipeline.config)
+    np.testing.assert_array_equal(pipeline.bias, bias)
+
+
+# -- saturation ---------------------------------------------------------------------------
+
+
+def test_a_saturated_reading_is_a_collision_at_once_and_its_stamp_judged(paper_params):
+    saturation = np.array([200.0, 200.0, 200.0, 20.0, 20.0, 20.0])
+    dynamics, pipeline, q, _ = tp._still_paper(paper_params, saturation=saturation)
+    results = tp._run(pipeline, dynamics, tp._still(q), 1.0, 1.1)
+    assert not any(r.collision for r in results)
+    wrench = tp._static_wrench(dynamics, q)
+    clipped = wrench.copy()
+    clipped[2] = -saturation[2]
+    stamp = results[-1].stamp + 0.001
+    result = pipeline.process(stamp, clipped)
+    # One sample, no debounce: the flag, the detector's state and the onset agree.
+    assert result.collision and pipeline.collision and result.onset
+    assert result.fault == 'sensor saturated'
+    assert result.compensated is None
+    # The same stamp again is refused like any repeated stamp (no new decision).
+    repeated = pipeline.process(stamp, clipped)
+    assert repeated.collision and 'does not advance' in repeated.fault
+    # The collision holds through the release time, then ends on good readings.
+    release = pipeline.config.detection.release_time
+    flags = []
+    names = dynamics.description.joint_names
+    for k in range(1, 120):
+        t = stamp + 0.001 * k
+        if k % 2 == 0:
+            pipeline.add_joint_state(t + 0.012, names, q, np.zeros(3))
+        flags.append(pipeline.process(t, wrench).collision)
+    held = int(release / 0.001)
+    assert all(flags[:held - 2]), 'released before the release time'
+    assert not any(flags[held + 5:]), 'not released on good readings'
+    assert not pipeline.collision
+
+
+# -- time jumping back --------------------------------------------------------------------
+
+
+def test_one_wrench_stamped_far_in_the_past_is_a_stray_not_a_time_loop(paper_params):
+    dynamics, pipeline = tp._setup(paper_params)
+    motion = tp._sinusoids(3, seed=7)
+    before = tp._run(pipeline, dynamics, motion, 2.0, 2.3)
+    assert all(r.fault is None and not r.collision for r in before)
+    last = before[-1].stamp
+    q, dq, ddq = motion(last - 1.0)
+    stray = pipeline.process(last - 1.0, dynamics.sensor_wrench(q, dq, ddq))
+    assert stray.collision, 'a stray sample is not judged unsafe (fail-safe)'
+    assert stray.fault and 'before the last' in stray.fault
+    assert pipeline.predictor.latest_stamp > last, 'the buffers were reset by one stray'
+    # The next good sample is judged as if the stray had not come.
+    t = last + 0.001
+    q, dq, ddq = motion(t)
+    good = pipeline.process(t, dynamics.sensor_wrench(q, dq, ddq))
+    assert good.fault is None and not good.collision
+    assert np.abs(good.compensated).max() < 0.05
+
+
+def test_strays_interleaved_with_good_samples_never_reset(paper_params):
+    dynamics, pipeline = tp._setup(paper_params)
+    motion = tp._sinusoids(3, seed=8)
+    tp._run(pipeline, dynamics, motion, 2.0, 2.2)
+    names = dynamics.description.joint_names
+    t = 2.2
+    for k in range(200):
+        t += 0.001
+        q, dq, ddq = motion(t)
+        if k % 2 == 0:
+            pipeline.add_joint_state(t + 0.0004, names, q, dq)
+        good = pipeline.process(t, dynamics.sensor_wrench(q, dq, ddq))
+        assert good.fault is None and not good.collision, good.fault
+        if k % 3 == 0:  # a second publisher replaying a recording from a second ago
+            q, dq, ddq = motion(t - 1.0)
+            assert pipeline.process(t - 1.0, dynamics.sensor_wrench(q, dq, ddq)).fault
+
+
+def test_a_sustained_jump_back_of_the_wrenches_resets(paper_params):
+    dynamics, pipeline = tp._setup(paper_params)
+    motion = tp._sinusoids(3, seed=9)
+    before = tp._run(pipeline, dynamics, motion, 2.0, 2.3)
+    restart = before[-1].stamp - 1.0
+    count = pipeline.config.jump_back_samples
+    results = []
+    for k in range(count):
+        q, dq, ddq = motion(restart + 0.001 * k)
+        results.append(pipeline.process(restart + 0.001 * k, dynamics.sensor_wrench(q, dq, ddq)))
+    assert all(r.collision for r in results)
+    assert all('before the last' in r.fault for r in results[:-1])
+    # The last one of the run reset the buffers: the old timeline's joint states are gone.
+    assert pipeline.predictor.latest_stamp == -math.inf
+    # The joint states follow onto the new timeline, and the samples are judged again.
+    after = tp._run(pipeline, dynamics, motion, restart + 0.01, restart + 0.2)
+    assert not any(r.collision for r in after[-50:])
+
+
+# -- localization -------------------------------------------------------------------------
+
+
+def test_the_localizer_sees_each_frame_at_the_pose_of_its_stamp(paper_params):
+    # Joint states at 100 Hz, the links sweeping at up to 1 m/s: between two joint states
+    # a link moves up to 10 mm, so the nearest joint state's pose is up to 5 mm off.
+    dynamics, pipeline = tp._setup(paper_params)
+    motion = tp._sinusoids(3, seed=3, amplitude=(0.5, 0.6), omega=(2.5, 3.0))
+    frames = []
+    localizer = pipeline.settled.localizer
+    add = localizer.add
+
+    def recording(stamp, wrench, sensor_M_links):
+        frames.append((stamp, sensor_M_links))
+        add(stamp, wrench, sensor_M_links)
+
+    localizer.add = recording
+    link = 3
+    local = tp._local_point(dynamics, link, [0.0, 0.02, 0.0])
+    extra, _ = tp._push(dynamics, link, local, 2.1, 0.2, 40.0, np.array([0.0, 0.0, -1.0]))
+    results = tp._run(pipeline, dynamics, motion, 2.0, 2.35, extra=extra, joint_period=0.01)
+    assert any(r.collision for r in results)
+    assert len(frames) > 100
+    errors, moved = [], []
+    for stamp, poses in frames:
+        exact = dynamics.sensor_M_links(motion(stamp)[0])
+        errors.append(np.linalg.norm(tp._transform(poses[link], local)
+                                     - tp._transform(exact[link], local)))
+        later = dynamics.sensor_M_links(motion(stamp + 0.005)[0])
+        moved.append(np.linalg.norm(tp._transform(later[link], local)
+                                    - tp._transform(exact[link], local)))
+    assert max(moved) > 0.002, 'the motion is too slow to tell the poses apart'
+    assert max(errors) < 2e-4, f'frame poses off by up to {max(errors) * 1e3:.2f} mm'
+
+
+def _frame(point, force):
+    return np.concatenate((force, np.cross(point, force)))
+
+
+@pytest.fixture
+def projection(paper_params):
+    dynamics, _ = tp._setup(paper_params)
+    q = np.array([0.3, -0.4, 0.5])
+    poses = dynamics.sensor_M_links(q)
+    point = tp._transform(poses[3], tp._local_point(dynamics, 3, [0.0, 0.0, 0.0]))
+
+    def run(forces, points=None):
+        localizer = ProjectionLocalizer(dynamics.skeletons, LocalizationConfig())
+        for k, force in enumerate(forces):
+            at = point if points is None else points[k]
+            localizer.add(0.001 * k, _frame(at, np.asarray(force, dtype=float)), poses)
+        return localizer.estimate()
+    return run, point
+
+
+def test_projection_with_crossing_lines_is_well_conditioned(projection):
+    run, point = projection
+    estimate = run([[30.0, 0.0, -20.0], [0.0, 25.0, -25.0]])
+    np.testing.assert_allclose(estimate.point, point, atol=1e-9)
+    assert estimate.well_conditioned
+    assert 0.2 < estimate.conditioning <= 1.0
+
+
+def test_projection_with_nearly_parallel_lines_is_not_well_conditioned(projection):
+    run, point = projection
+    force = np.array([20.0, 5.0, -30.0])
+    axis = np.cross(force, [0.0, 0.0, 1.0])
+    tilted = force + math.radians(0.5) * np.linalg.norm(force) * axis / np.linalg.norm(axis)
+    estimate = run([force, tilted])
+    assert estimate is not None
+    # The exact frames meet at the point, but 0.5° apart they fix it along the line only
+    # to noise / (|F| sin 0.5°): centimetres for the 0.01 N m moment-noise floor.
+    assert not estimate.well_conditioned
+    assert estimate.conditioning < 0.01
+
+
+def test_projection_whose_lines_do_not_meet_is_not_well_conditioned(projection):
+    run, point = projection
+    # The contact moved 5 cm between the two frames (a sliding or a moving contact): the
+    # lines are skew, the seed's point fits neither frame.
+    moved = point + np.array([0.0, 0.05, 0.0])
+    estimate = run([[30.0, 0.0, -20.0], [0.0, 25.0, -25.0]], points=[point, moved])
+    assert estimate.residual > 0.5
+    assert not estimate.well_conditioned
