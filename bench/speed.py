@@ -22,6 +22,9 @@ import sys
 import time
 from typing import Optional
 
+from collision_detector import config
+from collision_detector.model.dynamics import RobotDynamics
+from collision_detector.model.validation import load_params_file
 from collision_detector.pipeline import Pipeline
 from collision_detector.sim.cell import CellConfig, SimulatedCell, surface_push, TABLE2_FORCES
 import numpy as np
@@ -187,6 +190,97 @@ def _micro(robot: str, count: int) -> dict:
     return {'timings': result, 'max_difference': difference}
 
 
+def _urdf_twin(robot: str, folder: Path):
+    """Build the robot's dynamics from a URDF written from its D-H table (urdf_helpers)."""
+    sys.path.insert(0, str(common.REPO_ROOT / 'test'))
+    try:
+        import urdf_helpers
+    finally:
+        sys.path.pop(0)
+    xml, gravity = urdf_helpers.dh_urdf(common.params(robot))
+    path = folder / f'{robot}.urdf'
+    path.write_text(xml)
+    return RobotDynamics(config.read_robot_model(
+        {'model.source': 'urdf', 'model.urdf_file': str(path), 'model.sensor_link': 'ft_sensor',
+         'gravity': gravity.tolist()}))
+
+
+def _source_pass(dynamics, motion, plan: dict) -> dict:
+    """Per-call times (µs) of a pipeline on the cell's free motion, and of the dynamics."""
+    cell = SimulatedCell(dynamics, motion, (), CellConfig())
+    events = list(cell.run(plan['free'] + plan['push'], t_start=0.001))
+    clock = time.perf_counter_ns
+    joint, wrench = [], []
+    for _ in range(plan['repeats']):
+        pipeline = Pipeline(dynamics, common.pipeline_config('paper'))
+        for event in events:
+            start = clock()
+            if event[0] == 'joint_state':
+                pipeline.add_joint_state(*event[1:])
+                joint.append(clock() - start)
+            else:
+                pipeline.process(event[1], event[2])
+                wrench.append(clock() - start)
+    rng = np.random.default_rng(5)
+    states = rng.uniform(-1.0, 1.0, (plan['micro'], 3, dynamics.n))
+    calls = {'sensor_wrench': lambda s: dynamics.sensor_wrench(*s),
+             'sensor_wrench_and_payload_map': lambda s: dynamics.sensor_wrench_and_payload_map(*s),
+             'acceleration_map': lambda s: dynamics.acceleration_map(s[0])}
+    result = {'joint_state': _stats(joint)['median'], 'wrench': _stats(wrench)['median']}
+    for name, function in calls.items():
+        samples = []
+        for state in states:
+            start = clock()
+            function(state)
+            samples.append(clock() - start)
+        result[name] = _stats(samples)['median']
+    result['per_sample'] = result['wrench'] + 0.5 * result['joint_state']
+    return result
+
+
+def model_sources(plan: dict) -> str:
+    """
+    Return the markdown of the dynamics' cost by model source: D-H against URDF.
+
+    The same robots from their D-H table and from a URDF written from it, and the Panda
+    from example-robot-data's URDF (its fingers held and mimicking: 9 joints in the model)
+    beside the Panda-like 7-DOF D-H arm.
+    """
+    import tempfile
+
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        cases = [(common.ROBOT_LABELS[robot], source, make, common.cycle(robot))
+                 for robot in ('paper', 'six_dof')
+                 for source, make in (('D-H', lambda r=robot: common.dynamics(r)),
+                                      ('URDF', lambda r=robot: _urdf_twin(r, Path(folder))))]
+        panda = common.REPO_ROOT / 'config' / 'panda_urdf.yaml'
+        cases += [(common.ROBOT_LABELS['seven_dof'], 'D-H',
+                   lambda: common.dynamics('seven_dof'), common.SEVEN_DOF_CYCLE),
+                  ('Panda (example-robot-data)', 'URDF',
+                   lambda: RobotDynamics(config.read_robot_model(load_params_file(panda))),
+                   common.SEVEN_DOF_CYCLE)]
+        for label, source, make, motion in cases:
+            dynamics = make()
+            timing = _source_pass(dynamics, motion, plan)
+            rows.append([label, source, dynamics.model.nv, common.fmt(timing['per_sample'], 1),
+                         common.fmt(timing['joint_state'], 1), common.fmt(timing['wrench'], 1)]
+                        + [common.fmt(timing[name], 2) for name in (
+                            'sensor_wrench', 'sensor_wrench_and_payload_map',
+                            'acceleration_map')])
+    return '\n'.join([
+        '## Speed: the dynamics by model source (D-H or URDF)\n',
+        'Medians, µs. Per sample = `Pipeline.process` + ½ `Pipeline.add_joint_state` on the '
+        "cell's free motion (1 kHz wrenches, 500 Hz joint states); then the dynamics' "
+        'calls alone on random states (the predictor calls the payload map and the '
+        'acceleration map once per joint state). A URDF twin is written from the D-H table '
+        '(`test/urdf_helpers.py`); the Panda is `config/panda_urdf.yaml`, its model holding '
+        'the two finger joints (held, mimic) beside the seven followed ones.\n',
+        common.md_table(['robot', 'source', 'model joints', 'per sample', 'add_joint_state',
+                         'process', '`sensor_wrench`', '`sensor_wrench_and_payload_map`',
+                         '`acceleration_map`'], rows)])
+
+
 def _stats(samples) -> dict:
     samples = np.asarray(samples, dtype=float) / 1e3
     if samples.size == 0:
@@ -315,7 +409,8 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
                 f"moving, 1 kHz wrench / 500 Hz joint states, x{plan['repeats']}; "
                 f"{plan['micro']} random states for the compensation")
     _fig(results, micro, facts, figures / 'speed.png', settings)
-    markdown = _markdown(results, micro, profiles, plan, settings)
+    markdown = _markdown(results, micro, profiles, plan, settings) + '\n\n' \
+        + model_sources(plan)
     if before is not None:
         markdown = _side_by_side(results, before, baseline['ref']) + '\n' + markdown
     headline = _headline(results, micro)

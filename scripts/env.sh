@@ -112,6 +112,7 @@ cd_bootstrap_venv() {
         local missing
         missing="$("$py" - "$REQUIREMENTS" <<'PYEOF'
 import importlib
+import importlib.metadata
 import re
 import sys
 
@@ -121,7 +122,10 @@ for line in open(sys.argv[1], encoding='utf-8'):
         continue
     spec, module, rest = m.groups()
     try:
-        importlib.import_module(module)
+        if module.startswith('dist:'):
+            importlib.metadata.distribution(module[len('dist:'):])
+        else:
+            importlib.import_module(module)
     except Exception as exc:
         if 'wheels only' in rest:
             print('[collision_detector] WARNING: cannot import %s from the ROS install (%s);'

@@ -9,6 +9,7 @@ manufacturer's URDF (the Panda) in the simulated cell.
 
 import math
 from pathlib import Path
+import xml.etree.ElementTree as ElementTree
 
 from collision_detector import config
 from collision_detector.model.description import description_from_params, RigidBody
@@ -338,6 +339,34 @@ def test_panda_free_motion_compensates_to_noise_in_the_simulated_cell():
     rms, _ = _free_motion_residual(dynamics, SimulatedCell(dynamics, cycle, config=noise,
                                                            payloads=[(0.0, tool)]))
     assert np.max(rms[:3]) > 10.0 * noise.force_noise, rms
+
+
+def test_example_robot_data_ur5_with_a_sensor_link_added():
+    """A manufacturer's URDF as installed, the sensor link added as doc/urdf.md says."""
+    xml = uh.with_sensor_link(uh.example_robot_data('ur_description/urdf/ur5_robot.urdf')
+                              .read_text(), 'base_link')
+    robot = config.read_robot_model({'model.source': 'urdf', 'model.sensor_link': 'ft_sensor'},
+                                    robot_description=xml)
+    assert robot.joint_names == ('shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint',
+                                 'wrist_1_joint', 'wrist_2_joint', 'wrist_3_joint')
+    # Everything of the UR5 loads the sensor: its masses, read from the XML here.
+    masses = [float(mass.get('value')) for mass in
+              ElementTree.fromstring(xml).iter('mass')]
+    assert robot.total_mass == pytest.approx(sum(masses), abs=1e-9)
+    # At rest the load is the weight at the centre of mass, which Pinocchio's own model of
+    # the whole URDF gives (its root is world, where the sensor is: 0.02 m under base_link).
+    dynamics = RobotDynamics(robot)
+    model = pin.buildModelFromXML(xml)
+    data = model.createData()
+    rng = np.random.default_rng(6)
+    weight = np.array([0.0, 0.0, -sum(masses) * uh.G])
+    for q in rng.uniform(-math.pi, math.pi, (5, 6)):
+        pin.forwardKinematics(model, data, q)
+        # Every body's centre of mass, the universe's (base_link, fixed to world) included.
+        com = sum(model.inertias[j].mass * data.oMi[j].act(model.inertias[j].lever)
+                  for j in range(model.njoints)) / sum(masses)
+        np.testing.assert_allclose(dynamics.sensor_wrench(q, np.zeros(6), np.zeros(6)),
+                                   np.concatenate((weight, np.cross(com, weight))), atol=1e-9)
 
 
 BAD_URDF = [

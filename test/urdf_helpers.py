@@ -6,6 +6,8 @@ code under test), so a URDF built with them describes the same robot as the para
 """
 
 import math
+from pathlib import Path
+import xml.etree.ElementTree as ElementTree
 
 import numpy as np
 import pinocchio as pin
@@ -126,3 +128,31 @@ def rpy_to_matrix_h(rpy):
     m = np.eye(4)
     m[:3, :3] = rpy_to_matrix(rpy)
     return m
+
+
+def example_robot_data(relative: str):
+    """Return a file of the example-robot-data package (pip), e.g. its robots' URDFs."""
+    from importlib.metadata import distribution
+
+    return Path(distribution('example-robot-data').locate_file(
+        'cmeel.prefix/share/example-robot-data/robots')) / relative
+
+
+def with_sensor_link(xml: str, robot_root: str, sensor: str = 'ft_sensor',
+                     height: float = 0.02) -> str:
+    """
+    Put a sensor link under a robot's root link, the root ``height`` (m) above its frame.
+
+    What doc/urdf.md tells users to do: a link and a fixed joint from it to the robot's
+    root; a joint that mounted the root (on ``world``) now mounts the sensor.
+    """
+    robot = ElementTree.fromstring(xml)
+    for child in robot.iter('child'):
+        if child.get('link') == robot_root:
+            child.set('link', sensor)
+    ElementTree.SubElement(robot, 'link', name=sensor)
+    mount = ElementTree.SubElement(robot, 'joint', name=f'{sensor}_mount', type='fixed')
+    ElementTree.SubElement(mount, 'parent', link=sensor)
+    ElementTree.SubElement(mount, 'child', link=robot_root)
+    ElementTree.SubElement(mount, 'origin', xyz=f'0 0 {height}', rpy='0 0 0')
+    return ElementTree.tostring(robot, encoding='unicode')

@@ -56,11 +56,6 @@ class RobotDynamics:
                         and np.array_equal(self._selection, np.eye(self.n))
                         and not self._offset.any())
         self._roots = tuple(j for j in range(1, self.model.njoints) if self.model.parents[j] == 0)
-        # The chain from the last link up to the base, for its placement after rnea.
-        chain = [self._last]
-        while self.model.parents[chain[-1]] != 0:
-            chain.append(self.model.parents[chain[-1]])
-        self._last_chain = tuple(reversed(chain))
         base_M_sensor = pin.SE3(np.asarray(robot.base_M_sensor[:3, :3], dtype=float),
                                 np.asarray(robot.base_M_sensor[:3, 3], dtype=float))
         self.sensor_M_base = base_M_sensor.inverse()
@@ -168,10 +163,8 @@ class RobotDynamics:
         # The last body's force is bodyRegressor(v, a - g) @ parameters in its joint frame
         # (rnea leaves a - g in a_gf); it reaches the sensor through the chain's placements.
         regressor = pin.bodyRegressor(data.v[last], data.a_gf[last])
-        base_M_last = pin.SE3.Identity()
-        for joint in self._last_chain:
-            base_M_last = base_M_last * data.liMi[joint]
-        sensor_M_last = self.sensor_M_base * base_M_last
+        pin.updateGlobalPlacements(self.model, data)  # oMi from the liMi rnea left
+        sensor_M_last = self.sensor_M_base * data.oMi[last]
         return load, -sensor_M_last.toDualActionMatrix() @ regressor
 
     def acceleration_map(self, q: np.ndarray) -> np.ndarray:
