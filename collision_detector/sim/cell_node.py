@@ -47,7 +47,7 @@ from .cell import table2_pushes
 from .trajectory import MotionCycle
 from .trajectory import SEED_ACCELERATIONS
 from .trajectory import SEED_TARGETS
-from ..model.description import description_from_params
+from ..config import read_robot_model
 from ..model.dynamics import RobotDynamics
 from ..model.validation import load_params_file
 
@@ -86,7 +86,7 @@ class SimulatedCellNode(Node):
         if cycles < 0:
             raise ValueError(f'parameter cycles must be >= 0, got {cycles}')
 
-        dynamics = RobotDynamics(description_from_params(load_params_file(robot_file)))
+        dynamics = RobotDynamics(read_robot_model(load_params_file(robot_file)))
         pushes = table2_pushes(dynamics, cycle, seed=config.seed) if push_set == 'table2' \
             else ()
         self.cell = SimulatedCell(dynamics, cycle, pushes, config)

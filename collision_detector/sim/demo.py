@@ -27,7 +27,7 @@ import numpy as np
 from .cell import CellConfig, SimulatedCell, table2_pushes
 from .evaluation import replay, SEED_FORCE_ERROR, SEED_POSITION_ERROR
 from .trajectory import MotionCycle
-from ..model.description import description_from_params
+from ..config import read_robot_model
 from ..model.dynamics import RobotDynamics
 from ..model.validation import load_params_file
 
@@ -77,7 +77,7 @@ def run_offline(config: Path, cycles: int, method: str) -> int:
     from ..localization import LocalizationConfig
     from ..pipeline import Pipeline, PipelineConfig
 
-    description = description_from_params(load_params_file(config))
+    description = read_robot_model(load_params_file(config))
     dynamics = RobotDynamics(description)
     cycle = MotionCycle()
     pushes = table2_pushes(dynamics, cycle)[:cycles]

@@ -142,9 +142,9 @@ def watch(cell_process, config, cycles: int, row, header: str) -> int:
         0 when every push was detected and located and no false alarm was seen.
 
     """
-    from ..model.description import description_from_params
+    from ..config import read_robot_model
     from ..model.validation import load_params_file
-    dynamics = RobotDynamics(description_from_params(load_params_file(config)))
+    dynamics = RobotDynamics(read_robot_model(load_params_file(config)))
     pushes: tuple = table2_pushes(dynamics, MotionCycle())[:cycles]
     rclpy.init()
     monitor = Monitor()
