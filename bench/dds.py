@@ -1,16 +1,18 @@
 """
-The node over real DDS on localhost: drops, end-to-end latency and CPU share at kHz rates.
+The node over real DDS on localhost: drops, latency and CPU share at kHz rates, with pushes.
 
 Each case runs three processes (``bench/dds_publisher.py``), all with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of this run's own:
 
 - the detector, ``python -m collision_detector.ros.node --ros-args --params-file
-  config/paper_robot.yaml``, or the baseline relay (WrenchStamped in, the same out,
-  ``rclpy.spin``);
+  config/paper_robot.yaml``, from this tree or (side by side, ``baseline``) from a worktree
+  of today's code; or the minimal relay (WrenchStamped in, the same out, ``rclpy.spin``);
 - the cell's driver: ``wrench`` at the case's rate and ``joint_states`` at 500 Hz, computed
-  first, then published on the wall clock with the wall clock as header stamps;
+  first, then published on the wall clock with the wall clock as header stamps; in the
+  "pushes" cases with pushes of 20, 5 and 1 N in turn during the measurement;
 - a receiver of ``~/compensated_wrench`` (matched to the publication by its header stamp:
-  the end-to-end latency) and ``~/collision`` (one per processed wrench).
+  the end-to-end latency) and ``~/collision`` (one per processed wrench; its first true
+  after a push's onset gives the latency from onset).
 
 The driver warms up, pauses the wrenches briefly (the node's queue drains), then streams the
 measured wrenches. This module samples the processes' CPU times from ``/proc`` meanwhile.
@@ -25,23 +27,25 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import Optional
 
 import numpy as np
 
 from . import common
 
-FULL = {'warm': 2.0, 'gap': 0.5, 'measure': 10.0, 'rates': (1000, 2000, 5000),
-        'relay': True, 'search': 3, 'profile': True}
-QUICK = {'warm': 0.5, 'gap': 0.3, 'measure': 1.0, 'rates': (1000,), 'relay': False,
-         'search': 0, 'profile': False}
+FULL = {'warm': 2.0, 'gap': 0.5, 'measure': 10.0, 'push_measure': {1000: 30.0},
+        'rates': (1000, 5000, 7000), 'relay': True, 'profile': 1000}
+QUICK = {'warm': 0.5, 'gap': 0.3, 'measure': 1.0, 'push_measure': {1000: 1.5},
+         'rates': (1000,), 'relay': False, 'profile': None}
 KEEP_UP_DROPS = 1.0  # %: a rate is sustained below this share of dropped wrenches
 KEEP_UP_PUBLISHER = 0.98  # and when the driver achieved this share of the nominal rate
 NODE_TOPICS = ('/collision_detector/compensated_wrench', '/collision_detector/collision')
 RELAY_TOPIC = '/relay/out'
-LABELS = {('node', True): 'node, take_all true (after)',
-          ('node', False): 'node, take_all false (before)',
-          ('relay', True): 'minimal rclpy relay (baseline)'}
+LABELS = {'node': 'node (this tree)', 'baseline': "node (today's code)",
+          'relay': 'minimal rclpy relay'}
 STOP_TIMEOUT = 5.0
+ONSET_WINDOW = 0.1e9  # ns after a push's release within which its flag still counts
+MAGNITUDES = (20.0, 5.0, 1.0)
 
 
 def _domain(k: int) -> int:
@@ -49,20 +53,19 @@ def _domain(k: int) -> int:
     return 120 + (os.getpid() + k) % 50
 
 
-def _env(domain: int) -> dict:
+def _env(domain: int, root: Path) -> dict:
     env = dict(os.environ)
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain),
-               PYTHONPATH=os.pathsep.join(filter(None, (str(common.REPO_ROOT),
-                                                        env.get('PYTHONPATH')))),
+               PYTHONPATH=os.pathsep.join(filter(None, (str(root), env.get('PYTHONPATH')))),
                PYTHONUNBUFFERED='1')
     env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     env.pop('ROS_LOCALHOST_ONLY', None)
     return env
 
 
-def _start(command, env, log: Path) -> subprocess.Popen:
+def _start(command, env, log: Path, cwd: Path = common.REPO_ROOT) -> subprocess.Popen:
     with open(log, 'wb') as stream:
-        return subprocess.Popen(command, env=env, cwd=common.REPO_ROOT, stdout=stream,
+        return subprocess.Popen(command, env=env, cwd=cwd, stdout=stream,
                                 stderr=subprocess.STDOUT)
 
 
@@ -114,30 +117,39 @@ def _tail(path: Path, lines: int = 8) -> str:
         return ''
 
 
-def _case(kind: str, rate: int, take_all: bool, plan: dict, domain: int, work: Path,
-          profile: Path = None) -> dict:
-    """Run one case (node or relay at one rate) and return its figures."""
-    env = _env(domain)
-    tag = f"{kind}_{rate}_{'all' if take_all else 'one'}{'_prof' if profile else ''}"
+def _node_command(root: Path, profile: Optional[Path]) -> list:
+    """Return the detector's command line from the tree at ``root`` (ros/ or older)."""
+    new_layout = (root / 'collision_detector' / 'ros' / 'node.py').exists()
+    module = 'collision_detector.ros.node' if new_layout else 'collision_detector.node'
+    return [sys.executable] + (['-m', 'cProfile', '-o', str(profile)] if profile else []) + [
+        '-m', module, '--ros-args', '--params-file', str(root / 'config' / 'paper_robot.yaml')]
+
+
+def _case(kind: str, rate: int, pushes: bool, plan: dict, domain: int, work: Path,
+          tree: Optional[Path] = None, profile: Optional[Path] = None) -> dict:
+    """Run one case (a node or the relay at one rate, with or without pushes)."""
+    root = tree if kind == 'baseline' else common.REPO_ROOT
+    env, bench_env = _env(domain, root), _env(domain, common.REPO_ROOT)
+    tag = f"{kind}_{rate}{'_push' if pushes else ''}{'_prof' if profile else ''}"
     py = sys.executable
-    if kind == 'node':
-        command = [py] + (['-m', 'cProfile', '-o', str(profile)] if profile else []) + [
-            '-m', 'collision_detector.ros.node', '--ros-args', '--params-file',
-            str(common.CONFIGS['paper'])]
-        stamped, count = NODE_TOPICS
-    else:
+    measure = plan['push_measure'].get(rate, plan['measure']) if pushes else plan['measure']
+    if kind == 'relay':
         command = [py, '-m', 'bench.dds_publisher', 'relay']
         stamped, count = RELAY_TOPIC, ''
+    else:
+        command = _node_command(root, profile)
+        stamped, count = NODE_TOPICS
     ready, received, published = (work / f'{tag}.ready', work / f'{tag}_recv.npz',
                                   work / f'{tag}_pub.npz')
     logs = {name: work / f'{tag}_{name}.log' for name in ('target', 'receiver', 'driver')}
     processes = {}
     load = os.getloadavg()[0]
     try:
-        processes['target'] = _start(command, env, logs['target'])
+        processes['target'] = _start(command, env, logs['target'], cwd=root)
         processes['receiver'] = _start(
             [py, '-m', 'bench.dds_publisher', 'receive', '--stamped', stamped, '--count',
-             count, '--ready', str(ready), '--out', str(received)], env, logs['receiver'])
+             count, '--ready', str(ready), '--out', str(received)], bench_env,
+            logs['receiver'])
         deadline = time.monotonic() + 60.0
         while not ready.exists():
             for name, process in processes.items():
@@ -149,11 +161,11 @@ def _case(kind: str, rate: int, take_all: bool, plan: dict, domain: int, work: P
             time.sleep(0.05)
         processes['driver'] = _start(
             [py, '-m', 'bench.dds_publisher', 'publish', '--rate', str(rate), '--warm',
-             str(plan['warm']), '--gap', str(plan['gap']), '--measure', str(plan['measure']),
-             '--joints', '1' if kind == 'node' else '0', '--out', str(published)],
-            env, logs['driver'])
+             str(plan['warm']), '--gap', str(plan['gap']), '--measure', str(measure),
+             '--joints', '0' if kind == 'relay' else '1', '--pushes', '1' if pushes else '0',
+             '--out', str(published)], bench_env, logs['driver'])
         cpu, others = [], []  # (wall ns, {process: CPU s}), (wall ns, {pid: CPU s})
-        deadline = time.monotonic() + 90.0 + plan['warm'] + plan['gap'] + plan['measure']
+        deadline = time.monotonic() + 90.0 + plan['warm'] + plan['gap'] + measure
         while processes['driver'].poll() is None:
             cpu.append((time.time_ns(), {name: _ticks(p.pid)
                                          for name, p in processes.items()}))
@@ -179,9 +191,8 @@ def _case(kind: str, rate: int, take_all: bool, plan: dict, domain: int, work: P
     finally:
         for process in processes.values():
             _stop(process)
-    result = _figures(kind, rate, take_all, np.load(published), np.load(received), cpu,
-                      others)
-    result['load'] = load
+    result = _figures(kind, rate, np.load(published), np.load(received), cpu, others)
+    result.update(load=load, pushes=pushes)
     return result
 
 
@@ -196,29 +207,43 @@ def _cpu_share(cpu, name: str, window) -> float:
     return 100.0 * (b - a) / ((window[1] - window[0]) * 1e-9)
 
 
-def _figures(kind, rate, take_all, pub, rec, cpu, others) -> dict:
+def _cpu_in(cpu, name: str, windows) -> float:
+    """Return a process's CPU use summed over several windows, % of one core."""
+    walls = np.array([wall for wall, _ in cpu], dtype=float)
+    used = np.array([shares.get(name, np.nan) for _, shares in cpu], dtype=float)
+    good = np.isfinite(used)
+    if good.sum() < 2 or not len(windows):
+        return float('nan')
+    starts = np.interp([w[0] for w in windows], walls[good], used[good])
+    ends = np.interp([w[1] for w in windows], walls[good], used[good])
+    span = sum(w[1] - w[0] for w in windows) * 1e-9
+    return 100.0 * float(np.sum(ends - starts)) / span
+
+
+def _figures(kind, rate, pub, rec, cpu, others) -> dict:
     stamps, sent, measured = pub['due'], pub['published'], pub['measured']
     window = (float(sent[measured][0]), float(sent[measured][-1]))
     index = np.clip(np.searchsorted(stamps, rec['stamps']), 0, stamps.size - 1)
     matched = (stamps[index] == rec['stamps']) & measured[index]
     latency = (rec['arrivals'][matched] - sent[index[matched]]) * 1e-6  # ms
     compensated = int(matched.sum())
-    if kind == 'node':
+    onsets = pub['push_onsets']
+    if kind != 'relay':
         after = rec['counted'] >= pub['gap_middle']
         processed = int(after.sum())
-        flagged = int(rec['flags'][after].sum())
+        flagged = int(rec['flags'][after].sum()) if not len(onsets) else 0
     else:
         processed, flagged = compensated, 0
     published = int(measured.sum())
     late = (sent - stamps) * 1e-3  # µs behind schedule
     span = (window[1] - window[0]) * 1e-9
     node_cpu = _cpu_share(cpu, 'target', window)
-    return {
+    result = {
         'cpu_per_wrench': 1e4 * node_cpu * span / max(processed, 1),  # µs
-        'kind': kind, 'rate': rate, 'take_all': take_all, 'published': published,
+        'kind': kind, 'rate': rate, 'published': published,
         'processed': processed, 'compensated': compensated,
         'dropped': 100.0 * (published - processed) / max(published, 1),
-        'faults': processed - compensated if kind == 'node' else 0,
+        'faults': processed - compensated if kind != 'relay' else 0,
         'flagged': flagged,
         'latency_median': common.percentile(latency, 50),
         'latency_p99': common.percentile(latency, 99),
@@ -231,31 +256,54 @@ def _figures(kind, rate, take_all, pub, rec, cpu, others) -> dict:
         'late_p99': common.percentile(late[pub['measured']], 99),
         'late_max': common.finite_max(late[pub['measured']]),
     }
+    if len(onsets):
+        result.update(_push_figures(pub, rec, cpu, stamps, sent, index, matched))
+    return result
+
+
+def _push_figures(pub, rec, cpu, stamps, sent, index, matched) -> dict:
+    """Latency from each push's onset to the flag; drops, latency and CPU while pushed."""
+    onsets, releases = pub['push_onsets'], pub['push_releases']
+    arrivals, flags = rec['counted'], rec['flags'].astype(bool)
+    from_onset, up_at_onset = [], 0
+    for onset, release in zip(onsets, releases):
+        i = int(np.searchsorted(arrivals, onset))
+        if i > 0 and flags[i - 1]:
+            up_at_onset += 1  # still flagged from before: not a new detection
+            from_onset.append(np.nan)
+            continue
+        j = int(np.searchsorted(arrivals, release + ONSET_WINDOW))
+        hit = np.flatnonzero(flags[i:j])
+        from_onset.append((arrivals[i + hit[0]] - onset) * 1e-6 if hit.size else np.nan)
+    # Flag onsets outside every push (and its release): false events.
+    rises = arrivals[1:][np.diff(flags.astype(int)) == 1]
+    rises = rises[rises >= pub['gap_middle']]
+    inside = np.zeros(rises.size, bool)
+    for onset, release in zip(onsets, releases):
+        inside |= (rises >= onset) & (rises <= release + ONSET_WINDOW)
+    # While pushed: the wrenches due inside a push.
+    pushed = np.zeros(stamps.size, bool)
+    for onset, release in zip(onsets, releases):
+        pushed |= (stamps >= onset) & (stamps <= release)
+    pushed &= pub['measured']
+    got = np.zeros(stamps.size, bool)
+    got[index[matched]] = True
+    in_push = matched & pushed[index]
+    latency = (rec['arrivals'][in_push] - sent[index[in_push]]) * 1e-6
+    return {
+        'magnitudes': pub['push_magnitudes'].tolist(), 'from_onset': from_onset,
+        'up_at_onset': up_at_onset, 'false_events': int((~inside).sum()),
+        'pushed_published': int(pushed.sum()),
+        'pushed_dropped': 100.0 * float((pushed & ~got).sum()) / max(int(pushed.sum()), 1),
+        'pushed_latency_median': common.percentile(latency, 50),
+        'pushed_latency_p99': common.percentile(latency, 99),
+        'pushed_cpu': _cpu_in(cpu, 'target', list(zip(onsets.tolist(), releases.tolist()))),
+    }
 
 
 def _sustained(result: dict) -> bool:
     return (result['dropped'] < KEEP_UP_DROPS
             and result['achieved'] >= KEEP_UP_PUBLISHER * result['rate'])
-
-
-def _search(grid: list, run, steps: int) -> list:
-    """Bisect (500 Hz steps) between the highest sustained and the lowest failing rate."""
-    extra = []
-    for _ in range(steps):
-        tried = sorted(grid + extra, key=lambda r: r['rate'])
-        good = [r['rate'] for r in tried if _sustained(r)]
-        bad = [r['rate'] for r in tried if not _sustained(r) and r['rate'] > max(good or [0])]
-        if not good:
-            low, high = 0, min(r['rate'] for r in tried)
-        elif not bad:
-            low, high = max(good), 2 * max(good)
-        else:
-            low, high = max(good), min(bad)
-        rate = int(round((low + high) / 1000.0) * 500)
-        if rate in (low, high) or rate <= 0:
-            break
-        extra.append(run(rate))
-    return extra
 
 
 def _categories(stats: pstats.Stats) -> tuple:
@@ -292,29 +340,34 @@ def _categories(stats: pstats.Stats) -> tuple:
 def _fig(results, facts, path, settings):
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.6))
-    fig.subplots_adjust(bottom=0.22, wspace=0.28)
-    styles = {('node', True): ('tab:blue', 'o-'), ('node', False): ('tab:orange', 's--'),
-              ('relay', True): ('tab:gray', '^:')}
-    for key, (color, style) in styles.items():
-        series = sorted((r for r in results if (r['kind'], r['take_all']) == key),
+    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(15, 4.6))
+    fig.subplots_adjust(bottom=0.22, wspace=0.3)
+    styles = {('node', False): ('tab:blue', 'o-'), ('node', True): ('tab:blue', 'o--'),
+              ('baseline', False): ('tab:orange', 's-'),
+              ('baseline', True): ('tab:orange', 's--'), ('relay', False): ('tab:gray', '^:')}
+    for (kind, pushes), (color, style) in styles.items():
+        series = sorted((r for r in results if (r['kind'], r['pushes']) == (kind, pushes)),
                         key=lambda r: r['rate'])
         if not series:
             continue
+        label = LABELS[kind] + (', pushes' if pushes else '')
         rates = [r['rate'] / 1e3 for r in series]
-        ax1.plot(rates, [r['latency_p99'] for r in series], style, color=color,
-                 label=LABELS[key])
-        ax2.plot(rates, [r['dropped'] for r in series], style, color=color, label=LABELS[key])
-    ax1.axhline(2.0, color='tab:red', lw=0.8, ls='-.', label='goal at 1 kHz: 2 ms')
+        ax1.plot(rates, [r['latency_p99'] for r in series], style, color=color, label=label)
+        ax2.plot(rates, [max(r['dropped'], 1e-3) for r in series], style, color=color,
+                 label=label)
+        ax3.plot(rates, [r['cpu'] for r in series], style, color=color, label=label)
     ax1.set_yscale('log')
-    ax1.set_xlabel('wrench rate (kHz), joint states 500 Hz')
-    ax1.set_ylabel('p99 end-to-end latency (ms)')
-    ax1.set_title('Publication of a wrench → its output at the receiver', fontsize=9)
+    ax1.set_ylabel('p99 publication → output (ms)')
+    ax1.set_title('End-to-end latency', fontsize=9)
     ax2.axhline(KEEP_UP_DROPS, color='tab:red', lw=0.8, ls='-.', label='1 % (sustained)')
-    ax2.set_xlabel('wrench rate (kHz), joint states 500 Hz')
-    ax2.set_ylabel('wrenches dropped (%)')
+    ax2.set_yscale('log')
+    ax2.set_ylabel('wrenches dropped (%, 0 drawn at 0.001)')
     ax2.set_title('Measured wrenches without an output', fontsize=9)
-    for ax in (ax1, ax2):
+    ax3.axhline(55.0, color='tab:red', lw=0.8, ls='-.', label='goal at 1 kHz: 55 %')
+    ax3.set_ylabel('CPU (% of one core)')
+    ax3.set_title('Process CPU over the measurement', fontsize=9)
+    for ax in (ax1, ax2, ax3):
+        ax.set_xlabel('wrench rate (kHz), joint states 500 Hz')
         ax.grid(True, which='both', alpha=0.3)
         ax.legend(fontsize=7)
     fig.text(0.005, 0.005, f'{common.machine_line(facts)}\n{settings}', fontsize=6.5,
@@ -323,174 +376,289 @@ def _fig(results, facts, path, settings):
     plt.close(fig)
 
 
-def run(out, figures, facts: dict, quick: bool = False) -> str:
-    """Run the DDS cases, write ``figures/dds.png`` and return the section's markdown."""
+def _latency_fig(results, facts, path, settings):
+    """Histogram of the latency from onset per push magnitude at 1 kHz, per code."""
+    import matplotlib.pyplot as plt
+
+    cases = [r for r in results if r['pushes'] and r['rate'] == 1000]
+    fig, axes = plt.subplots(1, len(MAGNITUDES), figsize=(15, 4.2))
+    fig.subplots_adjust(bottom=0.24, wspace=0.25)
+    bins = np.arange(0.0, 30.5, 0.5)
+    colors = {'node': 'tab:blue', 'baseline': 'tab:orange'}
+    for ax, magnitude in zip(axes, MAGNITUDES):
+        for r in cases:
+            values = _onset_latencies(r, magnitude)
+            ax.hist(values[np.isfinite(values)], bins=bins, alpha=0.55,
+                    color=colors[r['kind']], label=f"{LABELS[r['kind']]} (n = {values.size})")
+        ax.set_title(f'{magnitude:g} N pushes (20 ms raised-cosine rise), 1 kHz', fontsize=9)
+        ax.set_xlabel('push onset → ~/collision true at the receiver (ms)')
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel('pushes')
+    fig.text(0.005, 0.005, f'{common.machine_line(facts)}\n{settings}', fontsize=6.5,
+             va='bottom', ha='left', color='0.3')
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _onset_latencies(result: dict, magnitude: float) -> np.ndarray:
+    """Latencies from onset (ms, NaN: missed or flagged before) of one push size."""
+    return np.array([lat for lat, m in zip(result.get('from_onset', ()),
+                                           result.get('magnitudes', ())) if m == magnitude],
+                    dtype=float)
+
+
+def run(out, figures, facts: dict, quick: bool = False, baseline: Optional[dict] = None
+        ) -> str:
+    """
+    Run the DDS cases, write the figures and return the section's markdown.
+
+    ``baseline`` ({'tree': path, 'ref': label}) runs today's node from that tree in every
+    node case too, right after this tree's.
+    """
     plan = QUICK if quick else FULL
     out, figures = Path(out), Path(figures)
     started = time.perf_counter()
     counter = iter(range(1000))
+    tree = Path(baseline['tree']) if baseline else None
+    kinds = ('node',) + (('baseline',) if baseline else ())
     results, profile_result, profile_stats = [], None, None
     with tempfile.TemporaryDirectory(prefix='dds_bench_') as tmp:
         work = Path(tmp)
 
-        def case(kind, rate, take_all=True, profile=None):
-            result = _case(kind, rate, take_all, plan, _domain(next(counter)), work, profile)
-            label = LABELS[(kind, take_all)]
-            print(f'[bench] dds {label} {rate} Hz: dropped '
-                  f"{result['dropped']:.1f} %, p99 {result['latency_p99']:.2f} ms "
-                  f'({time.perf_counter() - started:.0f} s)', file=sys.stderr)
+        def case(kind, rate, pushes=False, profile=None):
+            result = _case(kind, rate, pushes, plan, _domain(next(counter)), work, tree,
+                           profile)
+            print(f'[bench] dds {LABELS[kind]} {rate} Hz{" pushes" if pushes else ""}: '
+                  f"dropped {result['dropped']:.1f} %, p99 {result['latency_p99']:.2f} ms, "
+                  f"CPU {result['cpu']:.0f} % ({time.perf_counter() - started:.0f} s)",
+                  file=sys.stderr)
             return result
 
         for rate in plan['rates']:
-            results.append(case('node', rate, True))
+            for kind in kinds:
+                results.append(case(kind, rate))
+                results.append(case(kind, rate, pushes=True))
             if plan['relay']:
                 results.append(case('relay', rate))
-        grid = [r for r in results if r['kind'] == 'node' and r['take_all']]
-        grid += _search(grid, lambda rate: case('node', rate, True), plan['search'])
-        results = [r for r in results if r not in grid] + grid
-        sustained = [r['rate'] for r in grid if _sustained(r)]
-        top = max(sustained) if sustained else min(r['rate'] for r in grid)
         if plan['profile']:
             path = work / 'node.prof'
-            profile_result = case('node', top, True, profile=path)
+            profile_result = case('node', plan['profile'], profile=path)
             profile_stats = pstats.Stats(str(path))
     seconds = time.perf_counter() - started
     settings = (f"warm-up {plan['warm']} s, wrench pause {plan['gap']} s, measured "
-                f"{plan['measure']} s per case; driver, node and receiver in three processes; "
-                'Fast DDS on localhost')
+                f"{plan['measure']} s per case (with pushes at 1 kHz "
+                f"{plan['push_measure'].get(1000, plan['measure'])} s); driver, node and "
+                'receiver in three processes; Fast DDS on localhost')
     _fig(results, facts, figures / 'dds.png', settings)
-    headline = _headline(results, grid, sustained)
+    _latency_fig(results, facts, figures / 'dds_latency.png', settings)
+    headline = _headline(results)
     sections = out / 'sections'
     sections.mkdir(parents=True, exist_ok=True)
     (sections / 'dds.json').write_text(json.dumps(
-        {'headline': headline, 'results': results, 'seconds': seconds, 'facts': facts},
-        indent=1, default=float), encoding='utf-8')
-    return _markdown(results, grid, sustained, top, profile_result, profile_stats, plan,
-                     settings, facts, seconds, headline)
+        {'headline': headline, 'results': results, 'seconds': seconds, 'facts': facts,
+         'baseline': baseline['ref'] if baseline else None}, indent=1, default=float),
+        encoding='utf-8')
+    return _markdown(results, profile_result, profile_stats, plan, settings, seconds,
+                     headline, baseline)
 
 
-def _headline(results, grid, sustained) -> dict:
-    at_1k = [r for r in grid if r['rate'] == 1000]
-    return {'p99_1khz': at_1k[0]['latency_p99'] if at_1k else float('nan'),
-            'sustained': max(sustained) if sustained else 0,
-            'tried': sorted(r['rate'] for r in grid)}
+def _find(results, kind, rate, pushes):
+    found = [r for r in results if (r['kind'], r['rate'], r['pushes']) == (kind, rate, pushes)]
+    return found[0] if found else None
+
+
+def _headline(results) -> dict:
+    headline = {}
+    for kind in ('node', 'baseline'):
+        free_1k, push_1k = _find(results, kind, 1000, False), _find(results, kind, 1000, True)
+        push_5k, free_7k = _find(results, kind, 5000, True), _find(results, kind, 7000, False)
+        if free_1k is None:
+            continue
+        entry = {'cpu_1khz': free_1k['cpu'], 'p99_1khz': free_1k['latency_p99']}
+        if push_1k is not None:
+            for magnitude in MAGNITUDES:
+                values = _onset_latencies(push_1k, magnitude)
+                entry[f'onset_{magnitude:g}N'] = {
+                    'median': common.percentile(values, 50),
+                    'p99': common.percentile(values, 99), 'max': common.finite_max(values),
+                    'count': int(values.size), 'missed': int(np.isnan(values).sum())}
+            entry['false_events_1khz'] = push_1k['false_events']
+        if push_5k is not None:
+            entry['pushed_5khz'] = {k: push_5k[k] for k in (
+                'pushed_dropped', 'pushed_latency_p99', 'pushed_cpu', 'dropped',
+                'latency_p99')}
+        if free_7k is not None:
+            entry['free_7khz'] = {'dropped': free_7k['dropped'],
+                                  'latency_p99': free_7k['latency_p99'], 'cpu': free_7k['cpu']}
+        headline[kind] = entry
+    relay = _find(results, 'relay', 1000, False)
+    if relay is not None:
+        headline['relay_cpu_1khz'] = relay['cpu']
+    return headline
 
 
 def _row(r: dict) -> list:
-    return [LABELS[(r['kind'], r['take_all'])], f"{r['rate'] / 1e3:g} kHz", r['published'],
-            r['processed'], common.fmt(r['dropped'], 1), r['faults'] if r['kind'] == 'node'
-            else '–', common.fmt(r['latency_median'], 2), common.fmt(r['latency_p99'], 2),
-            common.fmt(r['latency_max'], 1), common.fmt(r['cpu'], 0),
-            common.fmt(r['cpu_per_wrench'], 0),
+    return [LABELS[r['kind']], 'pushes' if r['pushes'] else 'free', f"{r['rate'] / 1e3:g} kHz",
+            r['published'], r['processed'], common.fmt(r['dropped'], 1),
+            r['faults'] if r['kind'] != 'relay' else '–', common.fmt(r['latency_median'], 2),
+            common.fmt(r['latency_p99'], 2), common.fmt(r['latency_max'], 1),
+            common.fmt(r['cpu'], 0), common.fmt(r['cpu_per_wrench'], 0),
             f"{r['achieved']:.0f}", common.fmt(r['late_p99'] / 1e3, 2),
             common.fmt(r['cpu_driver'], 0), common.fmt(r['cpu_receiver'], 0),
             common.fmt(r['cpu_other'], 0), f"{r['load']:.2f}"]
 
 
-def _markdown(results, grid, sustained, top, profile_result, stats, plan, settings, facts,
-              seconds, headline) -> str:
-    md = [f"**Headline: p99 end-to-end latency at 1 kHz {common.fmt(headline['p99_1khz'], 2)}"
-          f' ms (goal < 2 ms); highest sustained wrench rate '
-          f"{headline['sustained'] / 1e3:g} kHz** (< {KEEP_UP_DROPS:g} % dropped, tried "
-          f"{', '.join(f'{r / 1e3:g}' for r in headline['tried'])} kHz; goal 5 kHz).\n",
-          f'{settings}; {seconds:.0f} s in all. Each case starts its own processes in a '
-          'ROS domain of its own (`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`): the detector '
+def _goal(value, limit, fmt_digits=1, below=True) -> str:
+    if value is None or not np.isfinite(value):
+        return '–'
+    met = value <= limit if below else value < limit
+    return f"{common.fmt(value, fmt_digits)} ({'met' if met else 'not met'})"
+
+
+def _goals_table(headline, baseline) -> str:
+    rows = []
+    sides = [k for k in ('baseline', 'node') if k in headline]
+
+    def cell(kind, getter, limit, digits=1, strict=False):
+        try:
+            return _goal(getter(headline[kind]), limit, digits, below=not strict)
+        except KeyError:
+            return '–'
+    specs = [
+        ('latency from onset, 20 N pushes, 1 kHz: median (ms)', 2.5,
+         lambda h: h['onset_20N']['median'], False),
+        ('latency from onset, 20 N pushes, 1 kHz: p99 (ms)', 3.5,
+         lambda h: h['onset_20N']['p99'], False),
+        ('latency from onset, 1 N pushes, 1 kHz: max (ms)', 15.0,
+         lambda h: h['onset_1N']['max'], False),
+        ('node CPU, 1 kHz + 500 Hz joint states, free (% of one core)', 55.0,
+         lambda h: h['cpu_1khz'], False),
+        ('5 kHz while pushed: dropped (%)', 1.0,
+         lambda h: h['pushed_5khz']['pushed_dropped'], True),
+        ('5 kHz while pushed: p99 latency (ms)', 5.0,
+         lambda h: h['pushed_5khz']['pushed_latency_p99'], False),
+        ('7 kHz free motion: dropped (%)', 1.0, lambda h: h['free_7khz']['dropped'], True),
+    ]
+    for label, limit, getter, strict in specs:
+        rows.append([label, f'{limit:g}'] + [cell(kind, getter, limit, 2, strict)
+                                             for kind in sides])
+    header = ['goal', 'limit'] + [LABELS[k] for k in sides]
+    md = common.md_table(header, rows, 'lr' + 'r' * len(sides))
+    relay = headline.get('relay_cpu_1khz')
+    if relay is not None:
+        md += (f'\n\nThe minimal rclpy relay of the same wrench stream takes '
+               f'{common.fmt(relay, 0)} % of a core at 1 kHz (the floor of any rclpy node '
+               'that takes and publishes each sample).')
+    return md
+
+
+def _push_table(results) -> str:
+    rows = []
+    for r in sorted((r for r in results if r['pushes']), key=lambda r: (r['rate'], r['kind'])):
+        cells = [LABELS[r['kind']], f"{r['rate'] / 1e3:g} kHz"]
+        for magnitude in MAGNITUDES:
+            values = _onset_latencies(r, magnitude)
+            cells.append(f'{int(np.isfinite(values).sum())}/{values.size}: '
+                         f'{common.fmt(common.percentile(values, 50), 1)} / '
+                         f'{common.fmt(common.percentile(values, 99), 1)}')
+        cells += [r['up_at_onset'], r['false_events'], r['pushed_published'],
+                  common.fmt(r['pushed_dropped'], 1), common.fmt(r['pushed_latency_median'], 2),
+                  common.fmt(r['pushed_latency_p99'], 2), common.fmt(r['pushed_cpu'], 0),
+                  common.fmt(r['cpu'], 0)]
+        rows.append(cells)
+    return common.md_table(
+        ['case', 'wrench rate'] + [f'{m:g} N: detected / pushes: median / p99 from onset (ms)'
+                                   for m in MAGNITUDES]
+        + ['flag up at onset', 'false events', 'wrenches while pushed',
+           'dropped while pushed (%)', 'latency while pushed median (ms)', 'p99 (ms)',
+           'node CPU while pushed (%)', 'node CPU whole run (%)'], rows)
+
+
+def _cpu_table(results) -> str:
+    rows = []
+    for rate in sorted({r['rate'] for r in results}):
+        relay = _find(results, 'relay', rate, False)
+        cells = [f'{rate / 1e3:g} kHz']
+        for kind in ('baseline', 'node'):
+            r = _find(results, kind, rate, False)
+            cells += [common.fmt(r['cpu'], 0) if r else '–',
+                      common.fmt(r['cpu'] - relay['cpu'], 0) if r and relay else '–']
+        cells.append(common.fmt(relay['cpu'], 0) if relay else '–')
+        rows.append(cells)
+    return common.md_table(['wrench rate', "today's node CPU (%)", '− relay',
+                            'node CPU (%)', '− relay', 'relay CPU (%)'], rows)
+
+
+def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
+              baseline) -> str:
+    ref = baseline['ref'] if baseline else None
+    md = [f'{settings}; {seconds:.0f} s in all. '
+          + (f"\"today's code\" is `{ref}`, run from a git worktree of it in the same run, "
+             'each of its cases right after the same case of this tree. ' if ref else '')
+          + 'Each case starts its own processes in a ROS domain of its own '
+          '(`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`): the detector '
           '(`python -m collision_detector.ros.node --ros-args --params-file '
-          'config/paper_robot.yaml`, `-p input.take_all:=false` for "before"), the driver '
-          "(`bench/dds_publisher.py publish`: the paper robot's motion cycle from "
-          '`SimulatedCell`, no push, computed and turned into messages first, then '
-          '`wrench` at the rate and `joint_states` at 500 Hz, reliable, depth 100, on an '
-          'absolute wall-clock schedule, sleeping until 60 µs before each message and '
-          'spinning the rest; header stamps = the wall-clock time (`time.time_ns()`) each '
-          'sample is due, i.e. its acquisition time as a driver stamps it, the actual '
-          'publication time being recorded apart: stamping with the publication time '
-          "would pair a late sample's content with a later time, and the compensation "
-          'error of that mismatch raised false collisions at the rates where the driver '
-          'runs late) and the '
-          'receiver (`bench/dds_publisher.py receive`: raw takes on a wait set of its own, '
-          'reliable, depth 1000). Latency = arrival of `~/compensated_wrench` at the '
-          "receiver − the wrench's publication (matched by stamp), so it includes both DDS hops "
-          "and the receiver's wake-up. `~/collision` (Bool, no stamp) is published right "
-          'before `~/compensated_wrench` in the same callback, so its latency is the same '
-          'to within one publish call; it is counted: one per processed wrench. '
-          '"processed" = `~/collision` messages after the wrench pause, "dropped" = '
-          "measured wrenches without one (the node's input queue, best effort depth 200, "
-          'overflowed), "faults" = processed wrenches without a compensated wrench '
-          '(fail-safe samples). CPU = % of one core over the measured window (from '
-          '`/proc/<pid>/stat`, all threads, DDS\'s included); "others" = every other process '
-          '(`/proc/*/stat`, sampled every 0.5 s, over a span covering the window), i.e. '
-          'other work sharing the 2 cores. "driver rate" is the rate the driver achieved; "late '
-          'p99" how far behind its schedule it published. The '
-          'baseline relay (`bench/dds_publisher.py relay`) is a minimal rclpy node: '
-          '`wrench` in (same QoS as the node), the same WrenchStamped out '
-          '(stamped, so its latency is measured the same way), `rclpy.spin`.\n']
-    order = {('node', True): 0, ('node', False): 1, ('relay', True): 2}
+          'config/paper_robot.yaml`), the driver (`bench/dds_publisher.py publish`: the '
+          "paper robot's motion cycle from `SimulatedCell`, computed and turned into "
+          'messages first, then `wrench` at the rate and `joint_states` at 500 Hz, '
+          'reliable, depth 100, on an absolute wall-clock schedule; header stamps = the '
+          'wall-clock time each sample is due, its acquisition time; "pushes": pushes of '
+          '20, 5 and 1 N in turn, 0.3 s each, one every 0.45 s, the Table 2 rise of 20 ms '
+          '(raised cosine), into the links in the Table 2 layout) and the receiver '
+          '(`bench/dds_publisher.py receive`: raw takes on a wait set of its own, reliable, '
+          'depth 1000). Latency = arrival of `~/compensated_wrench` at the receiver − the '
+          "wrench's publication (matched by stamp), both DDS hops and the receiver's "
+          'wake-up included; latency from onset = arrival of the first true `~/collision` '
+          "after a push's onset − the onset (the wall-clock time the push starts in the "
+          'driver\'s schedule). "processed" = `~/collision` messages after the wrench '
+          'pause, "dropped" = measured wrenches without one, "faults" = processed wrenches '
+          'without a compensated wrench. CPU = % of one core over the measured window '
+          "(`/proc/<pid>/stat`, all threads, DDS's included); \"others\" = every other "
+          'process on the machine over the window: other work sharing the 2 cores. '
+          'The relay (`bench/dds_publisher.py relay`) is a minimal rclpy node: `wrench` in '
+          '(same QoS as the node), the same WrenchStamped out, `rclpy.spin`.\n',
+          '### Goals\n', _goals_table(headline, baseline) + '\n',
+          '### Pushes during the run\n',
+          'Latency from onset per push size (detected / pushes: median / p99, ms); "flag up '
+          "at onset\": the previous push's flag had not yet been released; while pushed: "
+          "the wrenches due between a push's onset and release.\n",
+          _push_table(results) + '\n',
+          '![latency from onset](figures/dds_latency.png)\n',
+          '### Node CPU against the relay, free motion\n', _cpu_table(results) + '\n',
+          '### Every case\n']
+    order = {'baseline': 0, 'node': 1, 'relay': 2}
     rows = [_row(r) for r in sorted(
-        results, key=lambda r: (r['rate'], order[(r['kind'], r['take_all'])]))]
+        results, key=lambda r: (r['rate'], r['pushes'], order[r['kind']]))]
     md.append(common.md_table(
-        ['case', 'wrench rate', 'published', 'processed', 'dropped (%)', 'faults',
+        ['case', 'stream', 'wrench rate', 'published', 'processed', 'dropped (%)', 'faults',
          'latency median (ms)', 'p99 (ms)', 'max (ms)', 'node CPU (%)',
-         'node CPU per wrench (µs)', 'driver rate (Hz)',
-         'driver late p99 (ms)', 'driver CPU (%)', 'receiver CPU (%)', 'others CPU (%)',
-         'load (1 min)'], rows, 'l' + 'r' * 16))
+         'node CPU per wrench (µs)', 'driver rate (Hz)', 'driver late p99 (ms)',
+         'driver CPU (%)', 'receiver CPU (%)', 'others CPU (%)', 'load (1 min)'], rows,
+        'll' + 'r' * 16))
     busy = [r for r in results if r['cpu_other'] > 20.0]
     if busy:
         md.append('\n**Disturbed: other work used more than 20 % of a core during ' + ', '.join(
-            f"{LABELS[(r['kind'], r['take_all'])]} {r['rate'] / 1e3:g} kHz "
+            f"{LABELS[r['kind']]} {r['rate'] / 1e3:g} kHz{' pushes' if r['pushes'] else ''} "
             f"({r['cpu_other']:.0f} %)" for r in busy) + '; on 2 cores that competes '
-            'directly with the node, driver and receiver. Rerun on a quiet machine '
-            '(`bash scripts/bench.sh --only dds`) before quoting these.**')
+            'directly with the node, driver and receiver.**')
     flagged = [r for r in results if r['flagged']]
     if flagged:
-        md.append('\nSamples flagged as collisions (no push in these streams: false '
-                  'alarms or fail-safe): ' + ', '.join(
-                      f"{LABELS[(r['kind'], r['take_all'])]} {r['rate'] / 1e3:g} kHz: "
-                      f"{r['flagged']}" for r in flagged) + '.')
+        md.append('\nSamples flagged as collisions in the free-motion streams (false alarms '
+                  'or fail-safe): ' + ', '.join(
+                      f"{LABELS[r['kind']]} {r['rate'] / 1e3:g} kHz: {r['flagged']}"
+                      for r in flagged) + '.')
     md.append('\n![dds](figures/dds.png)\n')
-    md.append(_verdict(grid, sustained, top, results))
     if stats is not None:
-        md.append(_profile_md(stats, profile_result, top))
+        md.append(_profile_md(stats, profile_result, plan['profile']))
     return '\n'.join(md) + '\n'
-
-
-def _verdict(grid, sustained, top, grid_all) -> str:
-    lines = ['### Highest sustained rate\n']
-    if not sustained:
-        return '\n'.join(lines + ['No rate tried was sustained.\n'])
-    failing = [r for r in grid if not _sustained(r) and r['rate'] > top]
-    driver_short = [r for r in grid if r['achieved'] < KEEP_UP_PUBLISHER * r['rate']]
-    text = (f'With `input.take_all` true the node keeps up (< {KEEP_UP_DROPS:g} % dropped) '
-            f'up to {top / 1e3:g} kHz of the rates tried')
-    if failing:
-        first = min(failing, key=lambda r: r['rate'])
-        text += (f"; at {first['rate'] / 1e3:g} kHz it drops {first['dropped']:.0f} % with "
-                 f"{common.fmt(first['cpu'], 0)} % CPU: it processes "
-                 f"{first['processed'] / first['published'] * first['rate']:.0f} wrenches/s")
-    text += '.'
-    relay = [r for r in grid_all if r['kind'] == 'relay' and not _sustained(r)]
-    if relay:
-        worst = max(relay, key=lambda r: r['rate'])
-        text += (' The minimal relay, which only takes and publishes, is bounded alike: at '
-                 f"{worst['rate'] / 1e3:g} kHz it passes "
-                 f"{worst['processed'] / worst['published'] * worst['rate']:.0f} wrenches/s "
-                 f"at {common.fmt(worst['cpu'], 0)} % CPU "
-                 f"({common.fmt(worst['cpu_per_wrench'], 0)} µs of CPU per wrench, the "
-                 'node at its top rate ' + common.fmt(min(
-                     (r for r in grid if r['rate'] == top), key=lambda r: r['dropped'])[
-                         'cpu_per_wrench'], 0) + ' µs).')
-    if driver_short:
-        text += (' The driver itself fell short of the nominal rate at ' + ', '.join(
-            f"{r['rate'] / 1e3:g} kHz ({r['achieved']:.0f} Hz)" for r in driver_short)
-            + ': there the test, not the node, is the limit.')
-    lines.append(text + '\n')
-    return '\n'.join(lines)
 
 
 def _profile_md(stats, result, rate) -> str:
     totals, rows = _categories(stats)
     idle = totals.get('idle (waiting in the wait set)', 0.0)
     busy = sum(totals.values()) - idle
-    md = [f'### Profile of the node at {rate / 1e3:g} kHz (take_all true, cProfile)\n',
+    md = [f'### Profile of the node at {rate / 1e3:g} kHz, free motion (cProfile)\n',
           f'`python -m cProfile -o … -m collision_detector.ros.node …` for the whole case '
           f'(warm-up, pause, measurement; the node exits with status 0 on SIGINT and the '
           f'profile is written). Under the profiler the node dropped '

@@ -4,7 +4,8 @@ Processes of the DDS benchmark (``bench/dds.py``): the cell's driver, a receiver
 ``python -m bench.dds_publisher publish --rate HZ --warm S --gap S --measure S --out F``
     The simulated cell as a driver would publish it: ``wrench`` (WrenchStamped, frame
     ``ft_sensor``) at ``--rate`` Hz and ``joint_states`` at 500 Hz, reliable, depth 100. The
-    streams are computed first (the paper robot's motion cycle, no push), then published on
+    streams are computed first (the paper robot's motion cycle; with ``--pushes 1`` pushes of
+    20, 5 and 1 N in turn during the measurement, :func:`push_schedule`), then published on
     an absolute schedule: sleep until shortly before an event is due, spin the rest. Every
     header stamp is the wall-clock time (``time.time_ns``) the sample is due, i.e. its
     acquisition time, so the detector's timeouts see real clocks and a late publication
@@ -35,6 +36,9 @@ import time
 import numpy as np
 
 JOINT_STATE_RATE = 500.0
+PUSH_MAGNITUDES = (20.0, 5.0, 1.0)  # N, in turn
+PUSH_DURATION = 0.3  # s
+PUSH_PERIOD = 0.45  # s from onset to onset: the flag (release time 50 ms) is down between
 SPIN_NS = 60_000  # spin the last 60 µs before an event instead of sleeping through them
 WRENCH_FRAME = 'ft_sensor'
 
@@ -48,8 +52,38 @@ def _qos(reliable: bool, depth: int):
                       durability=DurabilityPolicy.VOLATILE)
 
 
-def _streams(rate: float, warm: float, gap: float, measure: float):
-    """Return the merged schedule (offsets ns, kinds, indices) and the prebuilt messages."""
+def push_schedule(dynamics, cycle, start: float, end: float):
+    """
+    Pushes of 20, 5 and 1 N in turn from ``start`` to ``end`` (s), one every PUSH_PERIOD.
+
+    Each has the Table 2 rise (20 ms raised cosine), lasts PUSH_DURATION and goes into the
+    surface of the links in the order of the seed's Table 2 layout, at the middle of the
+    segment, in the direction of Table 2's forces in turn (the next one where a direction
+    runs along the segment).
+    """
+    from collision_detector.sim.cell import surface_push, TABLE2_FORCES, TABLE2_LAYOUT
+
+    pushes, k = [], 0
+    onset = start
+    while onset + PUSH_DURATION < end:
+        link, segment, _ = TABLE2_LAYOUT[k % len(TABLE2_LAYOUT)]
+        for turn in range(len(TABLE2_FORCES)):
+            direction = TABLE2_FORCES[(k + turn) % len(TABLE2_FORCES)]
+            try:
+                push = surface_push(dynamics, cycle, link, segment, 0.5, direction, onset,
+                                    magnitude=PUSH_MAGNITUDES[k % len(PUSH_MAGNITUDES)],
+                                    duration=PUSH_DURATION, wander_deg=5.0, wander_seed=k)
+            except ValueError:
+                continue
+            pushes.append(push)
+            break
+        k += 1
+        onset += PUSH_PERIOD
+    return tuple(pushes)
+
+
+def _streams(rate: float, warm: float, gap: float, measure: float, pushes: bool = False):
+    """Return the merged schedule (offsets ns, kinds, indices), the messages and pushes."""
     from collision_detector.model.description import description_from_params
     from collision_detector.model.dynamics import RobotDynamics
     from collision_detector.model.validation import load_params_file
@@ -61,7 +95,10 @@ def _streams(rate: float, warm: float, gap: float, measure: float):
     root = Path(__file__).resolve().parent.parent
     description = description_from_params(load_params_file(root / 'config' /
                                                            'paper_robot.yaml'))
-    cell = SimulatedCell(RobotDynamics(description), MotionCycle(), (),
+    dynamics = RobotDynamics(description)
+    schedule = push_schedule(dynamics, MotionCycle(), warm + gap + 0.3,
+                             warm + gap + measure) if pushes else ()
+    cell = SimulatedCell(dynamics, MotionCycle(), schedule,
                          CellConfig(wrench_rate=rate, joint_state_rate=JOINT_STATE_RATE))
     s = cell.samples(0.0, warm + gap + measure)
     keep = (s.wrench_stamps < warm) | (s.wrench_stamps >= warm + gap)
@@ -81,7 +118,7 @@ def _streams(rate: float, warm: float, gap: float, measure: float):
     index = np.concatenate((np.arange(s.joint_stamps.size), np.arange(wrench_t.size)))
     order = np.argsort(offsets, kind='stable')
     return ((offsets[order] * 1e9).astype(np.int64).tolist(), kinds[order].tolist(),
-            index[order].tolist(), joint_msgs, wrench_msgs, wrench_t >= warm + gap)
+            index[order].tolist(), joint_msgs, wrench_msgs, wrench_t >= warm + gap, schedule)
 
 
 def publish(args) -> int:
@@ -90,8 +127,8 @@ def publish(args) -> int:
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
-    offsets, kinds, index, joint_msgs, wrench_msgs, measured = _streams(
-        args.rate, args.warm, args.gap, args.measure)
+    offsets, kinds, index, joint_msgs, wrench_msgs, measured, pushes = _streams(
+        args.rate, args.warm, args.gap, args.measure, bool(args.pushes))
     rclpy.init()
     node = rclpy.create_node('dds_bench_driver')
     qos = _qos(True, 100)
@@ -135,6 +172,10 @@ def publish(args) -> int:
              window=np.array([wall_start + int((args.warm + args.gap) * 1e9),
                               wall_start + int((args.warm + args.gap + args.measure) * 1e9)]),
              gap_middle=wall_start + int((args.warm + 0.5 * args.gap) * 1e9),
+             push_onsets=np.array([wall_start + int(p.onset * 1e9) for p in pushes], np.int64),
+             push_releases=np.array([wall_start + int(p.release * 1e9) for p in pushes],
+                                    np.int64),
+             push_magnitudes=np.array([p.magnitude for p in pushes]),
              cpu=(cpu_end.user + cpu_end.system) - (cpu_start.user + cpu_start.system))
     node.destroy_node()
     rclpy.try_shutdown()
@@ -231,6 +272,8 @@ def main(argv=None) -> int:
     pub.add_argument('--warm', type=float, default=2.0, help='warm-up, s')
     pub.add_argument('--gap', type=float, default=0.5, help='wrench pause after it, s')
     pub.add_argument('--measure', type=float, default=10.0, help='measured stream, s')
+    pub.add_argument('--pushes', type=int, default=0,
+                     help='1: pushes of 20, 5, 1 N in turn during the measurement')
     pub.add_argument('--joints', type=int, default=1,
                      help='1: wait for a joint_states subscriber too')
     pub.add_argument('--match-timeout', type=float, default=30.0)
