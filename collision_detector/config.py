@@ -257,7 +257,6 @@ def read_robot_model(params: Mapping[str, Any], robot_description: Optional[str]
     if not sensor_link:
         raise ParameterError('model.sensor_link', "is required with model.source 'urdf'")
     path = read_string(current, 'model.urdf_file')
-    source = 'model.urdf_file'
     if path:
         xml = read_urdf_file(path)
     elif robot_description is None:
@@ -265,14 +264,24 @@ def read_robot_model(params: Mapping[str, Any], robot_description: Optional[str]
                                                 'robot_description topic')
     else:
         xml = robot_description
-        source = 'robot_description'
     names = current.get('joint_names')
     if names is not None and (isinstance(names, (str, bytes)) or not all(
             isinstance(x, str) and x for x in names)):
         raise ParameterError('joint_names', f'must be a list of names, got {names!r}')
     options = {'joint_names': names, 'gravity': read_vector(current, 'gravity', 3),
-               'payload': payload_from_params(current), 'payload_frame': frame,
-               'source': source}
+               'payload': payload_from_params(current), 'payload_frame': frame}
+    try:
+        return _urdf_model(xml, sensor_link, current, options)
+    except ParameterError as error:
+        if path or error.name != 'model.urdf_file':
+            raise
+        raise ParameterError('model.urdf_file', 'is empty, and the URDF received on '
+                             f'robot_description {error.message}') from None
+
+
+def _urdf_model(xml: str, sensor_link: str, current: Mapping[str, Any],
+                options: Dict[str, Any]) -> RobotModel:
+    """Build the URDF model, with what the parameters replace (links, radii, tip)."""
     robot = robot_model_from_urdf(xml, sensor_link, **options)
     # What replaces the URDF's values has one entry per followed joint: known only now.
     n = robot.n

@@ -400,6 +400,14 @@ def test_bad_urdf_input_names_the_parameter(tmp_path, case, params, xml, name):
     assert raised.value.name == name, str(raised.value)
 
 
+def test_bad_urdf_from_the_topic_names_model_urdf_file():
+    with pytest.raises(ParameterError) as raised:
+        config.read_robot_model({'model.source': 'urdf', 'model.sensor_link': 'ft_sensor'},
+                                robot_description='<robot name="x"><link name="ft_sensor">')
+    assert raised.value.name == 'model.urdf_file'
+    assert 'robot_description' in str(raised.value) and 'XML' in str(raised.value)
+
+
 def test_payload_frame_is_refused_with_dh(paper_params):
     paper_params['payload.frame'] = 'tool0'
     with pytest.raises(ParameterError) as raised:

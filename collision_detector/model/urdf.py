@@ -182,32 +182,45 @@ def _primitive(collision: ElementTree.Element) -> Optional[Tuple[float, np.ndarr
 
 
 def _geometry(tree: _Tree, links: Sequence[str], frames: Mapping[str, Tuple[int, pin.SE3]]
-              ) -> Tuple[float, np.ndarray]:
+              ) -> Tuple[float, List[np.ndarray]]:
     """
     Gather the collision primitives of the URDF links merged into one body (joint frame).
 
-    Returns the largest radius (0 without primitives), m, and the primitives' axis points
-    (k, 3), m.
+    Returns the largest radius (0 without primitives), m, and each primitive's axis (its
+    two end points (2, 3); a sphere's centre twice), m.
     """
-    radius, points = 0.0, [np.zeros((0, 3))]
+    radius, axes = 0.0, []
     for link in links:
         placement = frames[link][1]
         for collision in tree.links[link].findall('collision'):
             primitive = _primitive(collision)
             if primitive is not None:
                 radius = max(radius, primitive[0])
-                points.append(np.array([placement.act(p) for p in primitive[1]]))
-    return radius, np.vstack(points)
+                points = np.array([placement.act(p) for p in primitive[1]])
+                axes.append(points if len(points) == 2 else np.vstack([points, points]))
+    return radius, axes
 
 
-def _polyline(points: np.ndarray) -> np.ndarray:
-    """Points (k, 3) ordered along their principal direction, duplicates dropped."""
-    centred = points - points.mean(axis=0)
-    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
-    ordered = points[np.argsort(centred @ direction, kind='stable')]
-    keep = np.r_[True, np.linalg.norm(np.diff(ordered, axis=0), axis=1) > 1e-9]
-    ordered = ordered[keep]
-    return ordered if len(ordered) > 1 else np.vstack([ordered, ordered])
+def _chain(start: np.ndarray, axes: Sequence[np.ndarray], end: np.ndarray) -> np.ndarray:
+    """
+    Join primitives' axes into one polyline from ``start`` to ``end`` (m).
+
+    From the current point, the nearest primitive not yet visited is entered at its nearer
+    end and left at the other (a link's cylinders and spheres usually chain end to end).
+    """
+    points, current, left = [start], start, list(axes)
+    while left:
+        distances = [min(np.linalg.norm(axis - current, axis=1)) for axis in left]
+        axis = left.pop(int(np.argmin(distances)))
+        if np.linalg.norm(axis[1] - current) < np.linalg.norm(axis[0] - current):
+            axis = axis[::-1]
+        points += [axis[0], axis[1]]
+        current = axis[1]
+    points.append(end)
+    polyline = np.array(points)
+    keep = np.r_[True, np.linalg.norm(np.diff(polyline, axis=0), axis=1) > 1e-9]
+    polyline = polyline[keep]
+    return polyline if len(polyline) > 1 else np.vstack([polyline, polyline])
 
 
 def _frames(model: pin.Model) -> Dict[str, Tuple[int, pin.SE3]]:
@@ -218,16 +231,16 @@ def _frames(model: pin.Model) -> Dict[str, Tuple[int, pin.SE3]]:
 
 def _skeletons(model: pin.Model, frames: Mapping[str, Tuple[int, pin.SE3]],
                link_joints: Sequence[int], base: RigidBody, tip: Optional[np.ndarray],
-               geometry: Sequence[np.ndarray]) -> Tuple[np.ndarray, ...]:
+               geometry: Sequence[Sequence[np.ndarray]]) -> Tuple[np.ndarray, ...]:
     """
     Polylines through the base part and each followed link, in their frames, m.
 
     A link runs from its joint's origin through its centre of mass to the origin of the
     next followed joint it carries; a link carrying none (the last one) to ``tip`` when
     given, else to its farthest fixed frame (a flange, a tool frame), else to twice its
-    centre of mass. A link with collision primitives runs instead through its joint's
-    origin, those primitives' axis points and the next joint's origin, in their order along
-    the link (a joint origin often lies at one end of the link's body, not inside it).
+    centre of mass. A link with collision primitives runs instead from its joint's origin
+    along those primitives' axes to that end (a joint origin often lies at one end of the
+    link's body, not inside it: the primitives show where the body is).
     """
     def placement_in(ancestor: int, joint: int) -> Optional[pin.SE3]:
         placement = pin.SE3.Identity()
@@ -258,7 +271,7 @@ def _skeletons(model: pin.Model, frames: Mapping[str, Tuple[int, pin.SE3]],
             farthest = max(fixed, key=np.linalg.norm, default=np.zeros(3))
             end = np.array(farthest) if np.linalg.norm(farthest) > 1e-9 else 2.0 * com
         if len(geometry[i]):
-            skeletons.append(_polyline(np.vstack([np.zeros((1, 3)), geometry[i], end])))
+            skeletons.append(_chain(np.zeros(3), geometry[i], end))
         else:
             skeletons.append(np.array([np.zeros(3), com, end]))
     return tuple(skeletons)
@@ -397,5 +410,5 @@ def robot_model_from_urdf(xml: str, sensor_link: str, joint_names: Optional[Sequ
         selection=selection, offset=offset, base=base,
         gravity=np.array(model.gravity.linear), base_M_sensor=np.eye(4),
         skeletons=_skeletons(model, frames, link_joints, base, tip,
-                             [points for _, points in geometry]),
+                             [axes for _, axes in geometry]),
         radii=np.asarray(radii, dtype=float), payload=carried, payload_frames=payload_frames)

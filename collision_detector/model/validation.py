@@ -19,6 +19,7 @@ class ParameterError(ValueError):
     def __init__(self, name: str, message: str):
         super().__init__(f'parameter {name!r}: {message}')
         self.name = name
+        self.message = message
 
 
 class PhysicsWarning(UserWarning):
