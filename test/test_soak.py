@@ -1,18 +1,36 @@
 """
-Soak: the simulated cell at 1 kHz and the detector, as two processes, for a long run.
+Soak: the simulated cell and the detector as two processes, under real timing and stress.
 
 Opt-in (marker ``soak``; skipped unless selected with ``-m soak``): ``scripts/soak.sh``, or
-``scripts/test.sh -m soak``. The duration is ``SOAK_SECONDS`` (default 600 s).
+``scripts/test.sh -m soak``. The duration is ``SOAK_SECONDS`` (default 600 s, at least
+150 s).
 
-The cell plays the seed's motion cycle without pushes (``pushes:=none``, endless); the
-detector runs with the paper robot's params file. This process counts the wrenches the cell
-publishes and the ``~/collision`` flags the detector publishes (one per wrench it takes),
-samples the detector's resident memory every 10 s, and counts rising edges of the flag
-after the warm-up: with no push, each is a false event. It asserts flat memory (growth
-after the first minute under 10 MB: bounded buffers), under 0.1 % of the wrenches without
-a flag (dropped) and no false event, and prints the figures.
+The cell plays the seed's motion cycle with the ten Table 2 pushes (one per cycle, then
+motion alone), wrenches at 1 kHz, joint states at 125 Hz published 10 ms after their stamp
+(a UR-like driver that publishes late); the detector runs with the paper robot's params
+file. Meanwhile this process
+
+* runs a CPU hog on one core for a minute (from 20 s into the measurement);
+* freezes the detector for 0.5 s (SIGSTOP, SIGCONT) at 50 s: 500 wrenches queue up and
+  come as one burst;
+* calls the detector's parameter service every second and ``~/tare`` once (at 100 s),
+  and records every ``/diagnostics`` arrival;
+* samples the detector's resident memory every 10 s.
+
+The flags are not stamped, but the detector's stamped outputs tell which samples it judged
+(``~/compensated_wrench``: one per sample judged) and which of them it judged in collision
+(``~/contact_point``: one per sample while a collision is active and located); the cell's
+ground truth tells which stamps are in contact. A false all-clear is a sample judged more
+than 100 ms into a push of 20 N and more (time for the collision and its first estimate)
+without a contact point. Asserted: the detector never dies (and exits 0 on SIGINT), no
+false all-clear, every push detected, every service call answered, diagnostics
+throughout, flat memory. Wrenches lost in the detector's input queue when it cannot keep
+up (the machine is shared) and contact points outside any push (false collisions) are
+counted and printed: the first measure the machine, the second the estimation under this
+timing, not the failure handling.
 """
 
+from collections import deque
 import os
 from pathlib import Path
 import signal
@@ -22,14 +40,17 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import pytest
 import rclpy
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 import ros_helpers as rh
 from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
 pytestmark = pytest.mark.soak
 
@@ -37,12 +58,16 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 PAPER_ROBOT = REPO_ROOT / 'config' / 'paper_robot.yaml'
 DOMAIN = rh.domain_id(4)
 SAMPLE_PERIOD = 10.0  # s, between memory samples
-WARM_UP = 10.0  # s after the first 'false' flag before false events count
 MAX_GROWTH_KB = 10 * 1024
-MAX_DROP_FRACTION = 0.001
+PERIOD = 1e-3  # s, the cell's wrench period
+HOG_AT, HOG_FOR = 20.0, 60.0  # s into the measurement
+FREEZE_AT, FREEZE_FOR = 50.0, 0.5
+TARE_AT = 100.0
+SERVICE_TIMEOUT = 5.0  # s; a call not answered by then counts as not answered
+LATENCY_ALLOWANCE = 0.1  # s into a push before a sample without contact point is a miss
+PUSH_FORCE = 20.0  # N
 RELIABLE = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
-PERIOD = 1e-3  # s, the cell's wrench period (1 kHz, no clock error)
-LATE = 0.1  # s
+HOG = 'import os\nos.sched_setaffinity(0, {0})\nwhile True:\n    pass\n'
 
 
 @pytest.fixture(autouse=True)
@@ -61,66 +86,94 @@ def rss_kb(pid: int) -> int:
     raise RuntimeError(f'no VmRSS for process {pid}')
 
 
-class Counter:
-    """Counts the wrenches, the flags and the flag's rising edges, from the subscriptions."""
+class Recorder:
+    """Wrench and flag counts, stamps judged and located, ground truth, diagnostics."""
 
     def __init__(self, node):
         self.lock = threading.Lock()
         self.wrenches = 0
-        self.first_stamp = self.last_stamp = None
         self.flags = 0
-        self.flags_true = 0
-        self.false_events = []  # wall-clock times of rising edges after the warm-up
-        self.calm_since = None  # wall clock of the first 'false' flag
-        self.previous = True
+        self.judged = set()  # µs stamps of the compensated wrenches
+        self.located = set()  # µs stamps of the contact points
+        self.contact = {}  # µs stamp -> |F| of the true external force, N
+        self.diagnostics = []  # monotonic arrival times
         self.samples_processed = None
-        self.late = 0  # wrenches arriving more than LATE s after their stamp
-        self.worst_delay = 0.0
+        self.load_values = {}
         node.create_subscription(WrenchStamped, '/wrench', self._wrench, RELIABLE)
         node.create_subscription(Bool, '/collision_detector/collision', self._flag, RELIABLE)
+        node.create_subscription(WrenchStamped, '/collision_detector/compensated_wrench',
+                                 self._judged, RELIABLE)
+        node.create_subscription(PointStamped, '/collision_detector/contact_point',
+                                 self._located, RELIABLE)
+        node.create_subscription(WrenchStamped, '/simulated_cell/ground_truth', self._truth,
+                                 RELIABLE)
         node.create_subscription(DiagnosticArray, '/diagnostics', self._diagnostics, 100)
 
     def _wrench(self, msg):
-        stamp = rh.stamp_of(msg)
-        # The cell stamps with the system clock when a sample is due: a late arrival means
-        # the cell (or this monitor) was starved and published a backlog in a burst.
-        delay = time.time() - stamp
         with self.lock:
-            if delay > LATE:
-                self.late += 1
-            self.worst_delay = max(self.worst_delay, delay)
             self.wrenches += 1
-            if self.first_stamp is None:
-                self.first_stamp = stamp
-            self.last_stamp = stamp
 
     def _flag(self, msg):
-        now = time.monotonic()
         with self.lock:
             self.flags += 1
-            if msg.data:
-                self.flags_true += 1
-            if not msg.data and self.calm_since is None:
-                self.calm_since = now
-            warm = self.calm_since is not None and now - self.calm_since > WARM_UP
-            if msg.data and not self.previous and warm:
-                self.false_events.append(now)
-            self.previous = msg.data
+
+    def _judged(self, msg):
+        with self.lock:
+            self.judged.add(round(rh.stamp_of(msg) * 1e6))
+
+    def _located(self, msg):
+        with self.lock:
+            self.located.add(round(rh.stamp_of(msg) * 1e6))
+
+    def _truth(self, msg):
+        force = msg.wrench.force
+        magnitude = float(np.linalg.norm([force.x, force.y, force.z]))
+        if magnitude > 0.0:
+            with self.lock:
+                self.contact[round(rh.stamp_of(msg) * 1e6)] = magnitude
 
     def _diagnostics(self, msg):
-        for status in msg.status:
-            values = {entry.key: entry.value for entry in status.values}
-            if 'samples processed' in values:
-                self.samples_processed = int(values['samples processed'])
-
-    def snapshot(self):
-        """Return (wrenches, flags, newest wrench stamp) counted so far."""
         with self.lock:
-            return self.wrenches, self.flags, self.last_stamp
+            self.diagnostics.append(time.monotonic())
+            for status in msg.status:
+                values = {entry.key: entry.value for entry in status.values}
+                if 'samples processed' in values:
+                    self.samples_processed = int(values['samples processed'])
+                if status.name.endswith(': load'):
+                    self.load_values = values
+
+    def counts(self):
+        with self.lock:
+            return self.wrenches, self.flags
+
+
+class ServiceProbe:
+    """Calls the detector's parameter service every second; records each response time."""
+
+    def __init__(self, node):
+        self.client = AsyncParameterClient(node, '/collision_detector')
+        self.times = []  # s per answered call
+        self.unanswered = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while not self.stop.wait(1.0):
+            started = time.monotonic()
+            future = self.client.get_parameters(['detection.force_threshold'])
+            if rh.wait_for(future.done, SERVICE_TIMEOUT, 0.002):
+                self.times.append(time.monotonic() - started)
+            else:
+                self.unanswered += 1
+
+    def end(self):
+        self.stop.set()
+        self.thread.join()
 
 
 def _start(args, env, log):
-    return subprocess.Popen([sys.executable, '-m'] + args, env=env, stdout=log,
+    return subprocess.Popen([sys.executable] + args, env=env, stdout=log,
                             stderr=subprocess.STDOUT)
 
 
@@ -132,14 +185,44 @@ def _stop(process):
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
+    return process.returncode
 
 
 def _tail(path, lines=20):
     return '\n'.join(Path(path).read_text(errors='replace').splitlines()[-lines:])
 
 
-def test_soak_memory_drops_and_false_events(tmp_path):
-    duration = float(os.environ.get('SOAK_SECONDS', '600'))
+def judge(judged, located, contact):
+    """
+    Judge the detector's located samples against the ground truth (µs stamps).
+
+    Returns
+    -------
+    dict
+        Pushes seen and detected (some sample of it located), samples judged more than
+        ``LATENCY_ALLOWANCE`` into a push of ``PUSH_FORCE`` or more, false all-clears among
+        them (judged but not located), and located samples more than 0.5 s away from any
+        contact (false collisions).
+
+    """
+    stamps = np.array(sorted(contact))
+    pushes = np.split(stamps, np.flatnonzero(np.diff(stamps) > 2000) + 1) if len(stamps) else []
+    checked = false_all_clears = detected = 0
+    for push in pushes:
+        detected += any(stamp in located for stamp in push)
+        for stamp in push:
+            late = stamp - push[0] > LATENCY_ALLOWANCE * 1e6
+            if late and contact[stamp] >= PUSH_FORCE and stamp in judged:
+                checked += 1
+                false_all_clears += stamp not in located
+    spans = [(push[0] - 500_000, push[-1] + 500_000) for push in pushes]
+    outside = sum(not any(a <= stamp <= b for a, b in spans) for stamp in located)
+    return {'pushes': len(pushes), 'detected': detected, 'checked': checked,
+            'false_all_clears': false_all_clears, 'located_outside': outside}
+
+
+def test_soak_stress(tmp_path):
+    duration = max(150.0, float(os.environ.get('SOAK_SECONDS', '600')))
     env = rh.isolate(DOMAIN)
     env['PYTHONPATH'] = os.pathsep.join(
         p for p in (str(REPO_ROOT), env.get('PYTHONPATH', '')) if p)
@@ -147,79 +230,113 @@ def test_soak_memory_drops_and_false_events(tmp_path):
     detector_log, cell_log = tmp_path / 'detector.log', tmp_path / 'cell.log'
     with rh.ros_context(DOMAIN) as context:
         node = rclpy.create_node('soak_monitor', context=context)
-        counter = Counter(node)
+        recorder = Recorder(node)
+        tare_client = node.create_client(Trigger, '/collision_detector/tare')
         spinner = rh.Spinner(context, [node])
-        detector = cell = None
+        detector = cell = hog = probe = None
+        tare_answer = None
         try:
             with open(detector_log, 'w') as log:
-                detector = _start(['collision_detector.ros.node', '--ros-args', '--params-file',
-                                   str(PAPER_ROBOT)], env, log)
+                detector = _start(['-m', 'collision_detector.ros.node', '--ros-args',
+                                   '--params-file', str(PAPER_ROBOT)], env, log)
             assert rh.wait_for(lambda: node.count_publishers(
                 '/collision_detector/collision') > 0, 30.0), _tail(detector_log)
+            assert tare_client.wait_for_service(timeout_sec=30.0)
             with open(cell_log, 'w') as log:
-                cell = _start(['collision_detector.sim.cell_node', '--ros-args', '-p',
-                               f'robot_file:={PAPER_ROBOT}', '-p', 'pushes:=none', '-p',
-                               'cycles:=0'], env, log)
-            assert rh.wait_for(lambda: counter.calm_since is not None, 30.0), \
-                'the detector never judged a sample clear:\n' + _tail(detector_log)
-            assert rh.wait_for(lambda: counter.last_stamp is not None, 30.0), \
-                'no wrench reached this monitor:\n' + _tail(cell_log)
-
+                cell = _start(['-m', 'collision_detector.sim.cell_node', '--ros-args',
+                               '-p', f'robot_file:={PAPER_ROBOT}', '-p', 'pushes:=table2',
+                               '-p', 'cycles:=0', '-p', 'joint_state_rate:=125.0',
+                               '-p', 'joint_state_lag:=0.01'], env, log)
+            assert rh.wait_for(lambda: recorder.counts()[1] > 1000, 60.0), \
+                'the detector judged no samples:\n' + _tail(detector_log) + _tail(cell_log)
+            probe = ServiceProbe(node)
             started = time.monotonic()
-            load_before = os.getloadavg()[0]
+            at_start = recorder.counts()
             memory = []  # (s since start, kB)
-            counts = []  # (s since start, wrenches, flags)
+            events = deque([(HOG_AT, 'hog'), (HOG_AT + HOG_FOR, 'hog end'),
+                            (FREEZE_AT, 'freeze'), (TARE_AT, 'tare')])
+            events = deque(sorted(events))
+            next_memory = 0.0
             while True:
                 elapsed = time.monotonic() - started
-                memory.append((elapsed, rss_kb(detector.pid)))
-                counts.append((elapsed,) + counter.snapshot())
                 assert detector.poll() is None, 'the detector died:\n' + _tail(detector_log)
                 assert cell.poll() is None, 'the cell died:\n' + _tail(cell_log)
-                print(f'[soak] {elapsed:6.1f} s  detector RSS {memory[-1][1] / 1024:7.1f} MB  '
-                      f'wrenches {counts[-1][1]}  flags {counts[-1][2]}  '
-                      f'false events {len(counter.false_events)}', flush=True)
+                if elapsed >= next_memory:
+                    memory.append((elapsed, rss_kb(detector.pid)))
+                    wrenches, flags = recorder.counts()
+                    print(f'[soak] {elapsed:6.1f} s  detector RSS {memory[-1][1] / 1024:6.1f} '
+                          f'MB  wrenches {wrenches}  flags {flags}', flush=True)
+                    next_memory += SAMPLE_PERIOD
+                if events and elapsed >= events[0][0]:
+                    _, what = events.popleft()
+                    print(f'[soak] {elapsed:6.1f} s  {what}', flush=True)
+                    if what == 'hog':
+                        hog = subprocess.Popen([sys.executable, '-c', HOG])
+                    elif what == 'hog end':
+                        hog.kill()
+                        hog.wait()
+                        hog = None
+                    elif what == 'freeze':
+                        detector.send_signal(signal.SIGSTOP)
+                        time.sleep(FREEZE_FOR)
+                        detector.send_signal(signal.SIGCONT)
+                    else:
+                        future = tare_client.call_async(Trigger.Request())
+                        assert rh.wait_for(future.done, 30.0), '~/tare not answered'
+                        tare_answer = future.result()
                 if elapsed >= duration:
                     break
-                time.sleep(min(SAMPLE_PERIOD, duration - elapsed + 0.01))
+                time.sleep(0.05)
+            probe.end()
             _stop(cell)
             time.sleep(2.0)  # the detector takes what is still queued
             assert detector.poll() is None, 'the detector died:\n' + _tail(detector_log)
-            final = counter.snapshot()
-            processed = counter.samples_processed
-            load_after = os.getloadavg()[0]
+            wrenches, flags = recorder.counts()
+            exit_status = _stop(detector)
         finally:
-            for process in (cell, detector):
-                if process is not None:
-                    _stop(process)
+            for process in (hog, cell, detector):
+                if process is not None and process.poll() is None:
+                    process.kill()
+                    process.wait()
+            if probe is not None:
+                probe.end()
             spinner.shutdown()
 
-    # Counted from the measurement's start (both counters read at the same instant) to
-    # the end, after the cell stopped and the detector flushed. What the cell published
-    # follows from the stamps (the monitor may miss some itself).
-    wrenches = int(round((final[2] - counts[0][3]) / PERIOD))
-    received = final[0] - counts[0][1]
-    flags = final[1] - counts[0][2]
-    drops = wrenches - flags
+    with recorder.lock:
+        verdict = judge(recorder.judged, recorder.located, recorder.contact)
+        arrivals = np.array(recorder.diagnostics)
+        load_values = dict(recorder.load_values)
+    window = arrivals[arrivals >= started]
+    diagnostics_gap = float(np.diff(window).max()) if len(window) > 1 else float('inf')
     baseline_at = min(60.0, duration / 2.0)
     baseline = [kb for t, kb in memory if t >= baseline_at][0]
     rss = np.array([kb for _, kb in memory])
     growth = int(rss[-1]) - baseline
+    # Over the measurement (a few flags may be in flight when it starts).
+    drops = (wrenches - at_start[0]) - (flags - at_start[1])
     summary = {
         'duration (s)': round(memory[-1][0], 1),
+        'detector exit status on SIGINT': exit_status,
         'detector RSS start / after 1 min / end / max (MB)': '{:.1f} / {:.1f} / {:.1f} / {:.1f}'
         .format(rss[0] / 1024, baseline / 1024, rss[-1] / 1024, rss.max() / 1024),
         'RSS growth after the first minute (MB)': round(growth / 1024, 2),
-        'wrenches published in the window (from the stamps)': wrenches,
-        'wrenches received by this monitor': received,
-        f'wrenches arriving > {LATE} s after their stamp (cell starved)': counter.late,
-        'worst wrench delay (s)': round(counter.worst_delay, 3),
-        '~/collision flags received in the window': flags,
-        'drops (wrenches without a flag)': drops,
-        'drop fraction (%)': round(100.0 * drops / max(wrenches, 1), 4),
-        'detector samples processed (diagnostics)': processed,
-        'flags true after the start (fail-safe warm-up included)': counter.flags_true,
-        'false collision events after the warm-up': len(counter.false_events),
-        'load average (1 min) at start / end': f'{load_before:.2f} / {load_after:.2f}',
+        'wrenches received by this monitor': wrenches,
+        '~/collision flags received': flags,
+        'wrenches without a flag in the measurement (lost in the input queue)': drops,
+        'pushes seen / detected': f"{verdict['pushes']} / {verdict['detected']}",
+        f'samples judged > {LATENCY_ALLOWANCE * 1e3:.0f} ms into a push of >= '
+        f'{PUSH_FORCE:.0f} N': verdict['checked'],
+        'false all-clears among them': verdict['false_all_clears'],
+        'samples located > 0.5 s from any contact (false collisions)':
+            verdict['located_outside'],
+        'parameter calls answered / unanswered': f'{len(probe.times)} / {probe.unanswered}',
+        'parameter call response median / max (s)': '{:.3f} / {:.3f}'.format(
+            float(np.median(probe.times)), float(np.max(probe.times))),
+        '~/tare answer': None if tare_answer is None else
+        f'{tare_answer.success}: {tare_answer.message}',
+        'largest gap between /diagnostics (s)': round(diagnostics_gap, 2),
+        'detector samples processed (diagnostics)': recorder.samples_processed,
+        'load status at the end': load_values,
     }
     print('\n[soak] figures:')
     for key, value in summary.items():
@@ -227,11 +344,14 @@ def test_soak_memory_drops_and_false_events(tmp_path):
     warnings = [line for line in Path(detector_log).read_text(errors='replace').splitlines()
                 if '[WARN]' in line or '[ERROR]' in line]
     print(f'[soak] detector warnings ({len(warnings)}, throttled):')
-    for line in warnings[:10]:
+    for line in warnings[:12]:
         print(f'[soak]   {line}')
 
+    assert exit_status == 0, _tail(detector_log)
     assert wrenches > 0.9 * duration / PERIOD, f'the cell published only {wrenches} wrenches'
+    assert verdict['pushes'] >= 1 and verdict['detected'] == verdict['pushes'], verdict
+    assert verdict['checked'] > 0
+    assert verdict['false_all_clears'] == 0, verdict
+    assert probe.unanswered == 0 and tare_answer is not None
+    assert diagnostics_gap < 5.0, f'/diagnostics stopped for {diagnostics_gap:.1f} s'
     assert growth < MAX_GROWTH_KB, f'detector RSS grew {growth / 1024:.1f} MB after 1 min'
-    assert drops <= MAX_DROP_FRACTION * wrenches, \
-        f'{drops} of {wrenches} wrenches without a ~/collision flag'
-    assert not counter.false_events, f'{len(counter.false_events)} false collision events'

@@ -31,8 +31,9 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 COLLISION_DEADLINE = Duration(nanoseconds=10_000_000)  # 10 ms
 COLLISION_LEASE = Duration(nanoseconds=100_000_000)  # 100 ms
 
-# Inputs: sensor-data QoS, deep enough to ride out a short stall at 1-5 kHz.
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
+# Inputs: sensor-data QoS, deep enough to ride out a stall of 1 s at 1 kHz (0.2 s at 5 kHz):
+# the queued samples are then judged late (and said so), not lost.
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,

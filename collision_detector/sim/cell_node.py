@@ -21,10 +21,12 @@ Parameters: ``robot_file`` (params file of the robot; default the installed
 cycle; ``'none'``), ``cycles`` (motion cycles to play, then the node exits; 0 = forever),
 ``targets`` (rad) and ``accelerations`` (rad/s^2) of the motion cycle, one per joint
 (default the seed's), ``wrench_rate`` (Hz, 1000), ``joint_state_rate`` (Hz, 500),
-``velocities`` (bool, true), ``seed`` (noise and wander seed, 0), ``frame_id``
-(``'ft_sensor'``).
+``joint_state_lag`` (s, 0: each joint state is published this long after its stamp, as a
+driver that stamps at the measurement and publishes late), ``velocities`` (bool, true),
+``seed`` (noise and wander seed, 0), ``frame_id`` (``'ft_sensor'``).
 """
 
+from collections import deque
 from pathlib import Path
 import threading
 import time
@@ -81,6 +83,10 @@ class SimulatedCellNode(Node):
             velocities=self.declare_parameter('velocities', True).value,
             seed=self.declare_parameter('seed', 0).value)
         self.frame_id = self.declare_parameter('frame_id', 'ft_sensor').value
+        self.joint_state_lag = float(self.declare_parameter('joint_state_lag', 0.0).value)
+        if self.joint_state_lag < 0.0:
+            raise ValueError(f'parameter joint_state_lag must be >= 0, got '
+                             f'{self.joint_state_lag}')
         if push_set not in PUSH_SETS:
             raise ValueError(f'parameter pushes must be one of {PUSH_SETS}, got {push_set!r}')
         if cycles < 0:
@@ -109,20 +115,35 @@ class SimulatedCellNode(Node):
         """Publish every event once its time has come; shut down after the last cycle."""
         start_stamp = self.get_clock().now()
         start_wall = time.monotonic()
-        for event in self.cell.run(self.t_end, chunk=0.2):
-            delay = event[1] - (time.monotonic() - start_wall)
-            if delay > 0.0 and self._stop.wait(delay):
-                return
+        lagging = deque()  # joint-state events waiting for their lag to pass
+
+        def due(event):
+            return event[1] + (self.joint_state_lag if event[0] == 'joint_state' else 0.0)
+
+        def publish(event):
             stamp = (start_stamp + Duration(nanoseconds=int(round(event[1] * 1e9)))).to_msg()
-            try:
-                if event[0] == 'joint_state':
-                    self._publish_joint_state(stamp, *event[2:])
-                else:
-                    self._publish_wrench(stamp, *event[2:])
-            except RuntimeError:
-                if self.context.ok():
-                    raise
-                return  # shut down (Ctrl-C) while publishing
+            if event[0] == 'joint_state':
+                self._publish_joint_state(stamp, *event[2:])
+            else:
+                self._publish_wrench(stamp, *event[2:])
+
+        for event in self.cell.run(self.t_end, chunk=0.2):
+            if event[0] == 'joint_state' and self.joint_state_lag > 0.0:
+                lagging.append(event)
+                continue
+            ready = []
+            while lagging and due(lagging[0]) <= event[1]:
+                ready.append(lagging.popleft())
+            for item in ready + [event]:
+                delay = due(item) - (time.monotonic() - start_wall)
+                if delay > 0.0 and self._stop.wait(delay):
+                    return
+                try:
+                    publish(item)
+                except RuntimeError:
+                    if self.context.ok():
+                        raise
+                    return  # shut down (Ctrl-C) while publishing
         self.get_logger().info('all cycles played')
         self.context.try_shutdown()
 
