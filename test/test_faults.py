@@ -502,6 +502,7 @@ CHANGEABLE = {
     'tare.samples': (50, [50.0, '50', 0, -5]),
     'tare.timeout': (2.0, [2, NAN, 0.0, -1.0]),
     'payload.mass': (0.0, ['x', NAN, -1.0, 1]),  # 0: the static input stays valid
+    'payload.frame': ('', ['tool0', 1.0]),  # D-H: only its last link's frame
     'payload.com': ([0.0, 0.0, 0.05], [[0.0] * 2, [NAN] * 3, 0.05]),
     'payload.inertia': ([0.01, 0.0, 0.0, 0.01, 0.0, 0.01],
                         [[0.01] * 5, [-0.01, 0.0, 0.0, 0.01, 0.0, 0.01]]),
