@@ -164,6 +164,11 @@ SPECS: Tuple[Spec, ...] = (
          "bound on the robot's joint jerk |d(q̈)/dt|, rad/s^3 (its controller's limit): "
          'bounds the error of the causal acceleration estimate (widens the immediate '
          'thresholds)', at_least=0.0, at_most=_INF),
+    Spec('joint_state_delay', DOUBLE, _JOINT_STATE.delay,
+         'constant offset between the joint-state and wrench clocks, subtracted from every '
+         'joint-state stamp, s: positive when joint states are stamped late (driver '
+         "latency), negative when wrenches are (the sensor filter's delay)",
+         at_least=-1.0, at_most=1.0),
     Spec('fail_safe', BOOL, _PIPELINE.fail_safe,
          'report a collision while the robot state is unknown (no, stale or invalid joint '
          'states)', True),
@@ -351,9 +356,13 @@ def read_pipeline_config(params: Mapping[str, Any]) -> PipelineConfig:
         torque_threshold=read_vector(current, 'detection.torque_threshold', 3, positive=True),
         debounce_time=read_number(current, 'detection.debounce_time', non_negative=True),
         release_time=read_number(current, 'detection.release_time', non_negative=True))
+    delay = read_number(current, 'joint_state_delay', at_most=1.0)
+    if delay < -1.0:
+        raise ParameterError('joint_state_delay', f'must be >= -1.0, got {delay!r}')
     joint_state = JointStateConfig(
         timeout=read_number(current, 'joint_state_timeout', positive=True),
-        max_jerk=read_number(current, 'joint_state_max_jerk', non_negative=True))
+        max_jerk=read_number(current, 'joint_state_max_jerk', non_negative=True),
+        delay=delay)
     saturation = None
     if given(current, 'sensor.saturation'):
         saturation = read_vector(current, 'sensor.saturation', 6, positive=True)

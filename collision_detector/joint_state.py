@@ -1,24 +1,30 @@
 """
 Joint states at a wrench's stamp: name matching, a bounded buffer, interpolation, q̈.
 
-Joint states (e.g. 500 Hz) and wrenches (e.g. 1 kHz) come from different drivers with
+Joint states (50 Hz to 1 kHz) and wrenches (1-7 kHz) come from different drivers with
 unrelated stamps, and JointState carries no acceleration, so the inertial part of the
-predicted load needs q̈ estimated from the stream. A least-squares slope of q̇ over a short
-window is precise (encoder noise averages out) but lags when q̈ changes. Two estimates are
-therefore offered at every stamp t:
+predicted load needs q̈ estimated from the stream of q̇ (measured, or the difference of
+successive positions stamped at their midpoint, where it is exact for a quadratic motion).
+Two estimates are offered:
 
-* ``causal``: from the samples up to now, with an uncertainty bound that grows with how much
-  q̈ has just changed, for an immediate decision with widened thresholds;
-* ``centred``: from samples on both sides of t (the window reaches ``lookahead`` past t), for
-  a decision at the nominal thresholds once the joint states have caught up.
+* ``causal``, at the newest joint state, from the samples up to it: a least-squares
+  polynomial fit of q̇ over the newest samples, differentiated there. Its error bound is
+  exact, not statistical, for the motion's part: the error of any linear estimate exact for
+  linear q̇ is the integral of the jerk against the estimate's Peano kernel K, so a jerk
+  within ``max_jerk`` J errs by at most J ∫|K|; the encoder noise adds 3σ‖w‖ (w the
+  estimate's weights, σ the noise measured on the stream). The window length and the
+  polynomial order are those that make this bound smallest for the stream's rate and noise.
+* ``centred``, at any stamp the joint states reach ``lookahead`` past: a quadratic fit of
+  q̇ over a window centred on the stamp, exact while the jerk is constant across it (a
+  causal fit lags a constant jerk); the look-ahead is the shortest that brings its noise
+  down to ``settled_noise``.
 
-Without velocities, q̇ is the backward difference of successive positions, stamped at the
-midpoint of the two samples (where a difference is exact for a quadratic motion).
+Past the newest joint state q̈ is held: its error grows by at most J × age.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -32,28 +38,66 @@ class JointStateConfig:
     ----------
     timeout : float
         s; joint states older than this, relative to the wrench stamp, are unusable.
-    accel_window : float
-        s; length of the window over which q̈ is fitted.
-    lookahead : float
-        s; how far past the stamp the centred window reaches (its half length).
     capacity : int
         Samples kept (bounded memory).
-    uncertainty_gain : float
-        Factor on the recent change of the causal q̈ estimate, part of its error bound.
     max_jerk : float
-        rad/s^3; bound on |d q̈ / dt| of the robot's motion (its controller's jerk limit).
-        The causal slope is a weighted average of q̈ over the window, so its error at the
-        window's centre is at most max_jerk |stamp - centre|: max_jerk (accel_window / 2 +
-        age) for a stamp ``age`` past the newest velocity sample.
+        rad/s^3; bound on |d q̈ / dt| of the robot's motion (its controller's jerk limit),
+        the only assumption the causal error bound rests on.
+    delay : float
+        s; constant offset between the two clocks, subtracted from every joint-state stamp
+        (positive: joint states stamped late, e.g. driver latency; negative: wrenches
+        stamped late, e.g. the sensor's filter delay).
+    settled_noise : float
+        rad/s^2; 1σ noise of the centred q̈ the look-ahead is chosen for: 0.005 keeps the
+        compensation noise of a UR5-class arm near a millinewton-metre class (its |B| is
+        about 1-3 N m per rad/s^2) while the look-ahead stays under 20 ms at 500 Hz.
+    min_side_samples : int
+        Velocity samples the centred window needs on each side of its stamp (2: a quadratic
+        fit over five samples, the least that leaves its residual a measure of misfit).
+    max_lookahead : float
+        s; longest look-ahead chosen for noise (the settled stage's delay); a slow stream
+        may still need ``min_side_samples`` periods.
+    max_causal_samples : int
+        Longest causal window considered, in samples.
 
     """
 
     timeout: float = 0.05
-    accel_window: float = 0.02
-    lookahead: float = 0.01
     capacity: int = 256
-    uncertainty_gain: float = 2.0
     max_jerk: float = 20.0
+    delay: float = 0.0
+    settled_noise: float = 0.005
+    min_side_samples: int = 2
+    max_lookahead: float = 0.04
+    max_causal_samples: int = 32
+
+
+@dataclass(frozen=True)
+class Windows:
+    """
+    The fit windows derived from the stream's rate and noise.
+
+    Attributes
+    ----------
+    period : float
+        s; median joint-state period.
+    noise : numpy.ndarray
+        (n,) rad/s; white-equivalent noise of the q̇ samples per joint.
+    causal_samples, causal_order : int
+        The causal fit: the newest ``causal_samples`` q̇ samples, polynomial order.
+    causal_bound : float
+        rad/s^2; its error bound on the worst joint for uniform sampling (what chose it).
+    lookahead : float
+        s; how far past a stamp the joint states must reach for its centred estimate.
+
+    """
+
+    period: float
+    noise: np.ndarray
+    causal_samples: int
+    causal_order: int
+    causal_bound: float
+    lookahead: float
 
 
 @dataclass(frozen=True)
@@ -74,6 +118,147 @@ class KinematicState:
     dq: np.ndarray
     ddq: np.ndarray
     ddq_uncertainty: np.ndarray
+
+
+def fit_weights(offsets: np.ndarray, order: int) -> np.ndarray:
+    """
+    Least-squares polynomial weights for the value and the slope at offset 0.
+
+    Parameters
+    ----------
+    offsets : numpy.ndarray
+        (m,) sample times relative to the evaluation time, s (m > order).
+    order : int
+        Polynomial order.
+
+    Returns
+    -------
+    numpy.ndarray
+        (order + 1, m): row 0 gives the value, row 1 the slope (per s), row k the k-th
+        coefficient, each as a weighted sum of the samples.
+
+    """
+    scale = max(float(np.max(np.abs(offsets))), 1e-12)
+    vander = np.vander(offsets / scale, order + 1, increasing=True)
+    return np.linalg.pinv(vander) / scale ** np.arange(order + 1)[:, None]
+
+
+def _kernel_side(offsets: np.ndarray, weights: np.ndarray) -> float:
+    """∫|K| over s < 0 of K(s) = Σ_{τ_i <= s} w_i (s - τ_i), for the samples τ_i < 0."""
+    if offsets.size == 0:
+        return 0.0
+    breaks = np.append(np.sort(offsets), 0.0)
+    kernel = np.maximum(breaks[:, None] - offsets[None, :], 0.0) @ weights
+    a, b, width = kernel[:-1], kernel[1:], np.diff(breaks)
+    same = a * b >= 0.0
+    spread = np.where(same, 1.0, np.abs(a - b))
+    # A linear piece crossing zero integrates to (a² + b²) / (2 |a - b|) times its width.
+    pieces = np.where(same, 0.5 * (np.abs(a) + np.abs(b)), 0.5 * (a * a + b * b) / spread)
+    return float(np.sum(pieces * width))
+
+
+def jerk_gain(offsets: np.ndarray, weights: np.ndarray) -> float:
+    """
+    Worst error of a slope estimate per unit of jerk bound, s (Peano kernel theorem).
+
+    For samples v(τ_i) of a function with |v''| <= J, an estimate Σ w_i v(τ_i) of v'(0)
+    that is exact for linear v errs by Σ w_i ∫_0^τ_i (τ_i - s) v''(s) ds = ∫ K(s) v''(s)
+    ds, at most J ∫|K| (attained by v'' = J sign K).
+
+    Parameters
+    ----------
+    offsets : numpy.ndarray
+        (m,) sample times relative to the evaluation time, s.
+    weights : numpy.ndarray
+        (m,) the estimate's weights (Σ w = 0, Σ w τ = 1).
+
+    """
+    past = offsets < 0.0
+    future = offsets > 0.0
+    return (_kernel_side(offsets[past], weights[past])
+            + _kernel_side(-offsets[future], weights[future]))
+
+
+def _uniform_offsets(count: int, period: float, end: float) -> np.ndarray:
+    """Offsets of ``count`` samples ``period`` apart, the newest at ``end``, s."""
+    return end - period * np.arange(count)[::-1]
+
+
+def derive_windows(period: float, noise: np.ndarray, config: JointStateConfig,
+                   midpoint_velocities: bool = False) -> Windows:
+    """
+    Choose the causal fit and the look-ahead for a stream's rate and noise.
+
+    Parameters
+    ----------
+    period : float
+        s; the joint-state period.
+    noise : numpy.ndarray
+        (n,) rad/s; noise of the q̇ samples.
+    config : JointStateConfig
+        The jerk bound and the limits.
+    midpoint_velocities : bool
+        The q̇ samples are differences of positions, stamped half a period before the
+        newest joint state.
+
+    Returns
+    -------
+    Windows
+        The causal window (samples and order) with the smallest bound J ∫|K| + 3σ‖w‖
+        at the newest joint state, and the shortest look-ahead whose centred quadratic fit
+        has a noise (1σ) within ``settled_noise``.
+
+    """
+    sigma = float(np.max(noise)) if len(noise) else 0.0
+    end = -0.5 * period if midpoint_velocities else 0.0
+    best = (math.inf, 3, 1)
+    for order in (1, 2):
+        for count in range(order + 2, max(config.max_causal_samples, order + 2) + 1):
+            offsets = _uniform_offsets(count, period, end)
+            slope = fit_weights(offsets, order)[1]
+            bound = (config.max_jerk * jerk_gain(offsets, slope)
+                     + 3.0 * sigma * float(np.linalg.norm(slope)))
+            if bound < best[0]:
+                best = (bound, count, order)
+    side = config.min_side_samples
+    while True:
+        half = side - 0.5 if midpoint_velocities else side
+        offsets = period * np.arange(-half, half + 0.5)
+        slope = fit_weights(offsets, 2)[1]
+        if (sigma * float(np.linalg.norm(slope)) <= config.settled_noise
+                or (side + 1) * period > config.max_lookahead):
+            break
+        side += 1
+    return Windows(period=period, noise=np.asarray(noise, dtype=float),
+                   causal_samples=best[1], causal_order=best[2], causal_bound=best[0],
+                   lookahead=side * period)
+
+
+def velocity_noise(values: np.ndarray, midpoint_velocities: bool = False) -> np.ndarray:
+    """
+    Noise of q̇ samples per joint, robust to the motion: from their third differences.
+
+    A third difference removes any quadratic motion; of white noise σ it has variance 20σ²
+    (binomial weights 1, 3, 3, 1). Velocities differenced from positions of white noise σ_q
+    have variance 2σ_q² / h² and third differences of 35 times that. The median absolute
+    difference (× 1.4826, a normal's) ignores the spikes a jerk step leaves.
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        (m, n) q̇ samples, rad/s, m >= 4.
+    midpoint_velocities : bool
+        The samples are differences of positions.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) white-equivalent noise of one q̇ sample, rad/s.
+
+    """
+    third = np.diff(values, 3, axis=0)
+    ratio = 35.0 if midpoint_velocities else 20.0
+    return 1.4826 * np.median(np.abs(third), axis=0) / math.sqrt(ratio)
 
 
 class _Series:
@@ -111,29 +296,15 @@ class _Series:
         return self._count
 
 
-def _slope(stamps: np.ndarray, values: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Fit the least-squares slope of values (m, n) over stamps (m,), with its std error."""
-    # Written with dot products and sums: on windows of ~10 samples numpy's per-call
-    # overhead, not arithmetic, is the cost, and this runs several times per joint state.
-    m = stamps.shape[0]
-    tau = stamps - stamps.sum() / m
-    spread = float(tau.dot(tau))
-    slope = tau.dot(values) / spread
-    if m > 2:
-        residual = values - values.sum(axis=0) / m - tau[:, None] * slope
-        sigma = np.sqrt(np.einsum('ij,ij->j', residual, residual) / ((m - 2) * spread))
-    else:
-        sigma = np.zeros(values.shape[1])
-    return slope, sigma
+# Samples the first noise estimate needs, and how often it is renewed (q̇ samples).
+_FIRST_ESTIMATE = 8
+_RENEW_EVERY = 32
+_NOISE_SAMPLES = 128
 
 
-def _window(stamps: np.ndarray, start: float, end: float) -> slice:
-    """Select the samples with stamps in [start, end], at least the last three."""
-    lo = int(stamps.searchsorted(start - 1e-9))
-    hi = int(stamps.searchsorted(end + 1e-9, side='right'))
-    if hi - lo < 3:
-        lo, hi = max(0, len(stamps) - 3), len(stamps)
-    return slice(lo, hi)
+def _pattern(offsets: np.ndarray, period: float) -> tuple:
+    """Key of a window's geometry: offsets in thousandths of a period."""
+    return tuple(np.rint(offsets * (1000.0 / period)).astype(int).tolist())
 
 
 class JointStateBuffer:
@@ -145,7 +316,7 @@ class JointStateBuffer:
     joint_names : sequence of str
         The configured joints, in model order.
     config : JointStateConfig
-        Windows, timeout and capacity.
+        Jerk bound, timeout and capacity.
 
     """
 
@@ -155,8 +326,13 @@ class JointStateBuffer:
         n = len(self.joint_names)
         self._positions = _Series(config.capacity, n)
         self._velocities = _Series(config.capacity, n)
-        self._causal: Optional[Tuple[np.ndarray, np.ndarray]] = None
-        self._fits: dict = {}
+        self._causal: Optional[tuple] = None
+        self._windows: Optional[Windows] = None
+        self._windows_cache: Dict[tuple, Windows] = {}
+        self._weights_cache: Dict[tuple, tuple] = {}
+        self._velocity_total = 0
+        self._derived_at = 0
+        self._midpoint = False
         self.version = 0
         self._order_cache: Tuple[Tuple[str, ...], Optional[np.ndarray]] = ((), None)
 
@@ -165,8 +341,35 @@ class JointStateBuffer:
         self._positions.clear()
         self._velocities.clear()
         self._causal = None
-        self._fits.clear()
+        self._windows = None
+        self._velocity_total = 0
+        self._derived_at = 0
         self.version += 1
+
+    def configure(self, config: JointStateConfig):
+        """Take new settings (the capacity is kept); the windows are derived again."""
+        self.config = replace(config, capacity=self.config.capacity)
+        self._windows_cache.clear()
+        self._weights_cache.clear()
+        self._causal = None
+        if self._windows is not None:
+            self._derive()
+        self.version += 1
+
+    @property
+    def windows(self) -> Optional[Windows]:
+        """Return the fit windows derived from the stream (None until it has been measured)."""
+        return self._windows
+
+    @property
+    def lookahead(self) -> float:
+        """How far joint states must reach past a stamp for its centred estimate, s."""
+        return self._windows.lookahead if self._windows is not None else math.inf
+
+    @property
+    def tolerance(self) -> float:
+        """Slack on window edges for stamp jitter and rounding, s (a quarter period)."""
+        return 0.25 * self._windows.period if self._windows is not None else 0.0
 
     @property
     def stamps(self) -> np.ndarray:
@@ -220,10 +423,40 @@ class JointStateBuffer:
         elif velocity is not None:
             self._velocities.append(stamp, velocity)
         self._positions.append(stamp, position)
+        if velocity is not None or len(self._positions) > 1:
+            self._velocity_added(midpoint=velocity is None)
         self._causal = None
-        self._fits.clear()
         self.version += 1
         return problem
+
+    def _velocity_added(self, midpoint: bool):
+        """Measure the stream's rate and noise now and then; derive the windows from them."""
+        self._midpoint = midpoint
+        self._velocity_total += 1
+        due = _FIRST_ESTIMATE if self._windows is None else _RENEW_EVERY
+        if (self._velocity_total - self._derived_at < due
+                or len(self._velocities) < _FIRST_ESTIMATE):
+            return
+        self._derive()
+
+    def _derive(self):
+        midpoint = self._midpoint
+        self._derived_at = self._velocity_total
+        period = float(np.median(np.diff(self._positions.stamps[-_NOISE_SAMPLES:])))
+        noise = velocity_noise(self._velocities.values[-_NOISE_SAMPLES:], midpoint)
+        # Windows change in steps of an eighth of an octave of rate or noise: the choice
+        # does not chatter with the estimates' scatter, and each is derived once.
+        floor = 1e-3 * self.config.settled_noise * period ** 1.5
+        key = (round(8.0 * math.log2(period)), midpoint,
+               round(8.0 * math.log2(max(float(np.max(noise)), floor))))
+        windows = self._windows_cache.get(key)
+        if windows is None:
+            if len(self._windows_cache) > 64:
+                self._windows_cache.clear()
+            windows = derive_windows(period, noise, self.config, midpoint)
+            self._windows_cache[key] = windows
+        self._windows = windows
+        self._noise = noise
 
     def check(self, names: Sequence[str], positions: Sequence[float]) -> Optional[str]:
         """Say what would make a message with these names and positions rejected, if any."""
@@ -260,6 +493,46 @@ class JointStateBuffer:
         self._order_cache = (names, order)
         return order
 
+    def _weights(self, offsets: np.ndarray, order: int) -> tuple:
+        """Fit weights (order + 1, m) and the slope's jerk gain (s) for a window, cached."""
+        key = (order,) + _pattern(offsets, self._windows.period)
+        cached = self._weights_cache.get(key)
+        if cached is None:
+            if len(self._weights_cache) > 256:
+                self._weights_cache.clear()
+            weights = fit_weights(offsets, order)
+            cached = (weights, jerk_gain(offsets, weights[1]),
+                      float(np.linalg.norm(weights[1])))
+            self._weights_cache[key] = cached
+        return cached
+
+    def causal(self) -> Tuple[Optional[KinematicState], Optional[str]]:
+        """
+        Joint state at the newest joint state's stamp, from the samples up to it.
+
+        Returns
+        -------
+        (KinematicState or None, str or None)
+            q the newest sample, q̇ and q̈ from the causal fit, ``ddq_uncertainty``
+            J ∫|K| + 3σ‖w‖ per joint; or None with the reason it is unknown.
+
+        """
+        if self._causal is None:
+            self._causal = self._causal_state()
+        return self._causal
+
+    def _causal_state(self):
+        windows, velocities = self._windows, self._velocities
+        if windows is None or len(velocities) < windows.causal_samples:
+            return None, 'joint-state history warming up (q̈ not yet bounded)'
+        count = windows.causal_samples
+        offsets = velocities.stamps[-count:] - self.latest_stamp
+        weights, gain, norm = self._weights(offsets, windows.causal_order)
+        fitted = weights[:2] @ velocities.values[-count:]
+        bound = self.config.max_jerk * gain + 3.0 * norm * self._noise
+        return KinematicState(q=self._positions.values[-1].copy(), dq=fitted[0],
+                              ddq=fitted[1], ddq_uncertainty=bound), None
+
     def state_at(self, stamp: float, centred: bool = False):
         """
         Joint state at ``stamp``.
@@ -270,94 +543,94 @@ class JointStateBuffer:
             s, in the joint states' clock.
         centred : bool
             Fit q̈ over a window centred on the stamp (joint states must reach
-            ``lookahead`` past it) instead of the causal window ending at the newest sample.
+            :attr:`lookahead` past it) instead of the causal fit at the newest sample.
 
         Returns
         -------
         (KinematicState or None, str or None)
-            The state, or None with the reason it is unknown.
+            The state, or None with the reason it is unknown. The causal q̈ is the one at
+            the newest joint state, its bound grown by max_jerk × the distance to it; q̇
+            and q are interpolated between samples and, past the newest, extrapolated
+            with that q̈.
 
         """
-        positions, velocities = self._positions, self._velocities
-        if len(velocities) < 3:
+        if len(self._velocities) < 3:
             return None, 'no joint states yet'
         latest = self.latest_stamp
         age = stamp - latest
         if age > self.config.timeout:
             return None, f'joint states are {age * 1e3:.1f} ms older than the wrench'
-        first = positions.stamps[0]
-        if stamp < first:
+        if stamp < self._positions.stamps[0]:
             return None, 'wrench is older than every buffered joint state'
         if centred:
-            v_stamps = velocities.stamps
-            window = _window(v_stamps, stamp - self.config.lookahead,
-                             stamp + self.config.lookahead)
-            ddq, sigma = self._fit(window)
-            uncertainty = 3.0 * sigma
+            return self._centred(stamp)
+        state, reason = self.causal()
+        if state is None:
+            return None, reason
+        ddq = state.ddq
+        uncertainty = state.ddq_uncertainty + self.config.max_jerk * abs(age)
+        if age >= 0.0:
+            return KinematicState(q=state.q + state.dq * age + 0.5 * ddq * age * age,
+                                  dq=state.dq + ddq * age, ddq=ddq,
+                                  ddq_uncertainty=uncertainty), None
+        v_stamps = self._velocities.stamps
+        if v_stamps[0] <= stamp <= v_stamps[-1]:
+            dq = _interpolate(self._velocities, stamp)
         else:
-            fit = self._causal_fit()
-            if fit is None:
-                return None, 'joint-state history too short to bound q̈'
-            ddq, uncertainty = fit
-            # The slope is a q̈ average centred mid-window: the jerk bound grows with the
-            # distance from that centre (velocity samples, which lag half a sample when
-            # derived from positions).
-            lag = stamp - (float(velocities.stamps[-1]) - 0.5 * self.config.accel_window)
-            uncertainty = uncertainty + self.config.max_jerk * abs(lag)
-        q = self._interpolate(positions, stamp, ddq, positions_series=True)
-        dq = self._interpolate(velocities, stamp, ddq, positions_series=False)
-        return KinematicState(q=q, dq=dq, ddq=ddq, ddq_uncertainty=uncertainty), None
+            dq = state.dq + ddq * age
+        return KinematicState(q=_interpolate(self._positions, stamp), dq=dq, ddq=ddq,
+                              ddq_uncertainty=uncertainty), None
 
-    def _fit(self, window: slice) -> Tuple[np.ndarray, np.ndarray]:
-        """
-        Fit q̈ over a window of the velocity samples, once per window and sample set.
+    def covers(self, stamp: float) -> bool:
+        """Whether the joint states reach the look-ahead past ``stamp`` (s)."""
+        return stamp + self.lookahead <= self.latest_stamp + self.tolerance
 
-        With ``lookahead`` = ``accel_window`` / 2, the centred window of the stamp
-        ``lookahead`` before the newest sample is the causal window of the newest sample:
-        one fit per joint state then serves both predictions.
-        """
-        key = (window.start, window.stop)
-        fit = self._fits.get(key)
-        if fit is None:
-            velocities = self._velocities
-            fit = _slope(velocities.stamps[window], velocities.values[window])
-            self._fits[key] = fit
-        return fit
+    def _centred(self, stamp: float):
+        if self._windows is None:
+            return None, 'joint-state history warming up (q̈ not yet bounded)'
+        if not self.covers(stamp):
+            return None, 'joint states do not reach the look-ahead past the stamp yet'
+        lookahead, slack = self._windows.lookahead, self.tolerance
+        velocities = self._velocities
+        v_stamps = velocities.stamps
+        # The look-ahead's span, widened where an irregular stream leaves fewer than
+        # min_side_samples on a side.
+        side = self.config.min_side_samples
+        lo = min(int(v_stamps.searchsorted(stamp - lookahead - slack)),
+                 int(v_stamps.searchsorted(stamp)) - side)
+        hi = max(int(v_stamps.searchsorted(stamp + lookahead + slack, side='right')),
+                 int(v_stamps.searchsorted(stamp, side='right')) + side)
+        if lo < 0:
+            return None, 'joint-state history too short around the stamp'
+        if hi > len(v_stamps):
+            return None, 'joint states do not reach the look-ahead past the stamp yet'
+        offsets = v_stamps[lo:hi] - stamp
+        weights, _, norm = self._weights(offsets, 2)
+        values = velocities.values[lo:hi]
+        coefficients = weights @ values
+        residual = values - np.vander(offsets, 3, increasing=True) @ coefficients
+        dof = len(offsets) - 3
+        spread = np.sqrt(np.einsum('ij,ij->j', residual, residual) / dof) if dof else 0.0
+        # The residual measures misfit as well as noise; the stream's noise is the floor.
+        uncertainty = 3.0 * norm * np.maximum(spread, self._noise)
+        ddq = coefficients[1]
+        return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=coefficients[0],
+                              ddq=ddq, ddq_uncertainty=uncertainty), None
 
-    def _causal_fit(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-        """
-        Fit q̈ over the newest ``accel_window`` of q̇, with its error bound at the window end.
 
-        The slope lags q̈ by half a window; :meth:`state_at` bounds that by max_jerk times
-        the lag. The bound returned here is the part that does not depend on the stamp:
-        for motions beyond max_jerk, the change since the fit one window ago (times
-        ``uncertainty_gain``), plus 3σ of the fit. None until the buffer holds most of two
-        windows: before, nothing bounds the error.
-        """
-        if self._causal is None:
-            v_stamps = self._velocities.stamps
-            window = self.config.accel_window
-            end = float(v_stamps[-1])
-            if v_stamps[0] > end - 2.0 * window + 0.5 * window:
-                return None
-            ddq, sigma = self._fit(_window(v_stamps, end - window, end))
-            previous, _ = self._fit(_window(v_stamps, end - 2.0 * window, end - window))
-            config = self.config
-            self._causal = (ddq, config.uncertainty_gain * np.abs(ddq - previous)
-                            + 3.0 * sigma)
-        return self._causal
+def _interpolate(series: _Series, stamp: float, ddq: Optional[np.ndarray] = None
+                 ) -> np.ndarray:
+    """
+    Interpolate a series at ``stamp`` inside it (s).
 
-    def _interpolate(self, series: _Series, stamp: float, ddq: np.ndarray,
-                     positions_series: bool) -> np.ndarray:
-        """Linear interpolation inside the buffer; beyond it, extrapolation with q̈."""
-        stamps, values = series.stamps, series.values
-        k = int(np.searchsorted(stamps, stamp))
-        if 0 < k < len(stamps):
-            weight = (stamp - stamps[k - 1]) / (stamps[k] - stamps[k - 1])
-            return values[k - 1] + weight * (values[k] - values[k - 1])
-        k = min(k, len(stamps) - 1)
-        dt = stamp - stamps[k]
-        if positions_series:
-            dq = self._interpolate(self._velocities, stamps[k], ddq, positions_series=False)
-            return values[k] + dq * dt + 0.5 * ddq * dt * dt
-        return values[k] + ddq * dt
+    Linear between the two samples around it, less ½ q̈ (t - t_a)(t_b - t) when q̈ is given
+    (exact for a quadratic motion).
+    """
+    stamps, values = series.stamps, series.values
+    k = min(max(int(stamps.searchsorted(stamp)), 1), len(stamps) - 1)
+    before, after = stamps[k - 1], stamps[k]
+    weight = (stamp - before) / (after - before)
+    value = values[k - 1] + weight * (values[k] - values[k - 1])
+    if ddq is not None:
+        value = value - 0.5 * ddq * (stamp - before) * (after - stamp)
+    return value

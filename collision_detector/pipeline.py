@@ -106,6 +106,10 @@ class SampleResult:
         A collision started at this sample.
     tare : tuple of (bool, str) or None
         Outcome of a tare that finished at this sample.
+    settled : tuple of (float, numpy.ndarray)
+        (stamp (s), (6,) compensated wrench [N, N m]) of the earlier samples (this one
+        included) that the centred q̈ estimate covered at this sample, oldest first: the
+        accurate compensated wrench, the one ``~/compensated_wrench`` publishes.
 
     """
 
@@ -117,6 +121,7 @@ class SampleResult:
     fault: Optional[str] = None
     onset: bool = False
     tare: Optional[Tuple[bool, str]] = None
+    settled: Tuple[Tuple[float, np.ndarray], ...] = ()
 
 
 class Pipeline:
@@ -215,6 +220,7 @@ class Pipeline:
         """Store a joint state (s, names, rad, rad/s); returns what was wrong, if anything."""
         predictor = self.predictor
         problem = None
+        stamp = stamp - self.config.joint_state.delay  # into the wrenches' clock
         # Only a message that would be stored counts as time jumping back: a stray one
         # (unstamped, another driver's joints) is rejected without wiping the state.
         if (math.isfinite(stamp) and stamp > 0.0
@@ -224,6 +230,19 @@ class Pipeline:
             problem = 'joint state time jumped back; buffers reset'
         stored = predictor.add(stamp, names, positions, velocities)
         return stored or problem
+
+    def settle(self) -> Tuple[Tuple[float, np.ndarray], ...]:
+        """
+        Judge the waiting samples that the joint states now cover (call after joint states).
+
+        Returns
+        -------
+        tuple of (float, numpy.ndarray)
+            As :attr:`SampleResult.settled`: the settled compensated wrenches made now.
+
+        """
+        return self.settled.run(self.bias, self._thresholds,
+                                self.config.detection.release_ratio)
 
     def start_tare(self) -> Optional[str]:
         """
@@ -300,7 +319,7 @@ class Pipeline:
         return SampleResult(stamp=stamp, collision=active, compensated=compensated,
                             thresholds=thresholds,
                             contact=self.settled.contact() if active else None,
-                            onset=active and not was_active, tare=tare)
+                            onset=active and not was_active, tare=tare, settled=settled)
 
     def _stamp_fault(self, stamp: float) -> Optional[str]:
         """

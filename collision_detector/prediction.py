@@ -10,11 +10,14 @@ cost per wrench sample no longer depends on the robot.
 Two predictions are kept, as :mod:`joint_state` explains:
 
 * ``immediate``: at each new joint state, from the causal q̈ estimate, with the threshold
-  widening |B| u that its uncertainty u calls for (B the load's sensitivity to q̈);
-  extrapolated along the line through the last two to a wrench stamp past the newest joint
-  state.
-* ``settled``: at each joint-state stamp once joint states reach ``lookahead`` past it, from
-  the centred q̈ estimate; interpolated between the two around a wrench stamp.
+  widening |B| u that its bound u calls for (B the load's sensitivity to q̈). A wrench stamp
+  past the newest joint state (the usual case, and every sample when joint states lag) is
+  predicted along the motion that holds q̈: q + q̇ a + q̈ a²/2 at age a, the load there
+  interpolated from three evaluations over the timeout. The widening is held and grows by
+  what holding q̈ can miss under the jerk bound J: |B| J a on q̈, plus, once the drift
+  matters, |∂L/∂q̇| J a²/2 and |∂L/∂q| J a³/6 for the drift of q̇ and q.
+* ``settled``: at each joint-state stamp once joint states reach the look-ahead past it,
+  from the centred q̈ estimate; interpolated between the two around a wrench stamp.
 
 A payload set at run time applies to the wrench samples stamped after the last one judged
 before the change: the buffered predictions are moved to the new payload at once (the load
@@ -24,12 +27,12 @@ the payload it was measured with.
 """
 
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from .joint_state import JointStateBuffer, JointStateConfig
+from .joint_state import JointStateBuffer, JointStateConfig, KinematicState
 from .model.description import RigidBody
 from .model.dynamics import RobotDynamics
 
@@ -54,6 +57,15 @@ class Prediction:
         (:meth:`RobotDynamics.sensor_wrench_and_payload_map`): the load is linear in them.
     poses : numpy.ndarray or None
         (n + 1, 4, 4) link placements in the sensor frame, computed when first asked for.
+    state : KinematicState or None
+        The causal state it was predicted from (immediate predictions only).
+    sensitivity : numpy.ndarray or None
+        (6, n) |B|, N and N m per rad/s^2 (immediate predictions only).
+    path : tuple or None
+        Loads at half the timeout and at the timeout along the held-q̈ motion, computed
+        when first asked for.
+    drift : tuple or None
+        (6, n) |∂L/∂q̇| (N s/rad) and |∂L/∂q| (N/rad), computed when first asked for.
 
     """
 
@@ -63,6 +75,16 @@ class Prediction:
     q: np.ndarray
     payload_map: np.ndarray
     poses: Optional[np.ndarray] = None
+    state: Optional[KinematicState] = None
+    sensitivity: Optional[np.ndarray] = None
+    path: Optional[tuple] = None
+    drift: Optional[tuple] = None
+
+
+# Velocity drift (rad/s) from which the drift of q̇ and q is bounded too, and the position
+# step (rad) of the finite difference that measures the load's sensitivity to q.
+_DRIFT_FLOOR = 1e-4
+_POSITION_STEP = 1e-6
 
 
 class LoadPredictor:
@@ -84,8 +106,6 @@ class LoadPredictor:
         # Enough to judge wrenches that lag the joint states by up to the timeout.
         self._immediate: deque = deque(maxlen=max(8, config.capacity // 2))
         self._settled: deque = deque(maxlen=max(8, config.capacity // 4))
-        self._sensitivity = np.zeros((6, dynamics.n))
-        self._jerk_widening = np.zeros(6)
         # (stamp, change of the payload's parameters): samples stamped at or before a
         # change were measured with the payload before it.
         self._payload_changes: deque = deque()
@@ -97,7 +117,17 @@ class LoadPredictor:
 
     def reconfigure(self, config: JointStateConfig):
         """Take new joint-state settings at run time (the buffer's capacity is kept)."""
-        self._joints.config = replace(config, capacity=self._joints.config.capacity)
+        self._joints.configure(config)
+
+    @property
+    def lookahead(self) -> float:
+        """How far joint states must reach past a stamp to settle it, s (inf: not known yet)."""
+        return self._joints.lookahead
+
+    @property
+    def windows(self):
+        """Return the fit windows derived from the joint states (see :mod:`.joint_state`)."""
+        return self._joints.windows
 
     @property
     def latest_stamp(self) -> float:
@@ -132,9 +162,12 @@ class LoadPredictor:
         change = self.dynamics.payload_parameters - before
         for prediction in (*self._immediate, *self._settled):
             prediction.load = prediction.load + prediction.payload_map @ change
+        for prediction in self._immediate:
+            # The held-q̈ path and the drift sensitivities are evaluated again when needed.
+            prediction.path = prediction.drift = None
         if self._immediate:
-            self._sensitivity = np.abs(self.dynamics.acceleration_map(self._immediate[-1].q))
-            self._jerk_widening = self._sensitivity.sum(axis=1) * self.config.max_jerk
+            newest = self._immediate[-1]
+            newest.sensitivity = np.abs(self.dynamics.acceleration_map(newest.q))
         if np.isfinite(stamp) and change.any():
             self._payload_changes.append((stamp, change))
 
@@ -163,23 +196,26 @@ class LoadPredictor:
     def add(self, stamp: float, names: Sequence[str], positions: Sequence[float],
             velocities: Sequence[float] = ()) -> Optional[str]:
         """Store a joint state and predict at it; returns what was wrong, if anything."""
-        problem = self._joints.add(stamp, names, positions, velocities)
-        if self._joints.latest_stamp != stamp:
+        joints = self._joints
+        problem = joints.add(stamp, names, positions, velocities)
+        if joints.latest_stamp != stamp:
             return problem
-        state, _ = self._joints.state_at(stamp)
+        state, _ = joints.causal()
         if state is None:
             return problem
-        self._sensitivity = np.abs(self.dynamics.acceleration_map(state.q))
-        self._immediate.append(self._predict(stamp, state))
-        self._jerk_widening = self._sensitivity.sum(axis=1) * self.config.max_jerk
-        self._settle_up_to(stamp - self.config.lookahead + 1e-9)
+        sensitivity = np.abs(self.dynamics.acceleration_map(state.q))
+        prediction = self._predict(stamp, state, sensitivity)
+        prediction.state, prediction.sensitivity = state, sensitivity
+        self._immediate.append(prediction)
+        self._settle_up_to(stamp - joints.lookahead + joints.tolerance)
         return problem
 
-    def _predict(self, stamp: float, state) -> Prediction:
+    def _predict(self, stamp: float, state: KinematicState,
+                 sensitivity: np.ndarray) -> Prediction:
         load, payload_map = self.dynamics.sensor_wrench_and_payload_map(state.q, state.dq,
                                                                         state.ddq)
         return Prediction(stamp=stamp, load=load.copy(),
-                          widening=self._sensitivity @ state.ddq_uncertainty, q=state.q,
+                          widening=sensitivity @ state.ddq_uncertainty, q=state.q,
                           payload_map=payload_map)
 
     def _settle_up_to(self, horizon: float):
@@ -190,7 +226,9 @@ class LoadPredictor:
         for stamp in stamps[start:stop]:
             state, _ = self._joints.state_at(float(stamp), centred=True)
             if state is not None:
-                self._settled.append(self._predict(float(stamp), state))
+                # |B| of the newest joint state: it changes little over the look-ahead.
+                self._settled.append(self._predict(float(stamp), state,
+                                                   self._immediate[-1].sensitivity))
 
     def immediate(self, stamp: float):
         """
@@ -212,16 +250,74 @@ class LoadPredictor:
         immediate = self._immediate
         if stamp < immediate[0].stamp:
             return None, 'wrench is older than the buffered joint states'
-        # Usually past the newest joint state (extrapolate from the last two); a wrench that
-        # lags (a slow driver, a backlog) is interpolated between the two around it.
+        newest = immediate[-1]
+        if stamp > newest.stamp:
+            age = stamp - newest.stamp
+            return self._along_path(newest, age), newest.widening + self._drift(newest, age)
+        # A wrench that lags (a slow driver, a backlog) is interpolated between the two
+        # predictions around it.
         k = len(immediate) - 1
         while k > 1 and immediate[k - 1].stamp > stamp:
             k -= 1
-        load, widening = self._between(immediate[k - 1], immediate[k], stamp)
-        if age > 0.0:
-            # Past the newest joint state the causal q̈ lags by ``age`` more.
-            widening = widening + self._jerk_widening * age
-        return load, widening
+        return self._between(immediate[k - 1], immediate[k], stamp)
+
+    def _held(self, state: KinematicState, age: float) -> Tuple[np.ndarray, np.ndarray]:
+        """Return q and q̇ ``age`` (s) past a state, along the motion that holds its q̈."""
+        return (state.q + state.dq * age + 0.5 * state.ddq * age * age,
+                state.dq + state.ddq * age)
+
+    def _along_path(self, prediction: Prediction, age: float) -> np.ndarray:
+        """
+        Load ``age`` (s) past an immediate prediction, along the held-q̈ motion.
+
+        The load along it is smooth: a parabola through three evaluations over the timeout
+        (0, T/2, T) is within |L'''| T³ / 72 of it (micro-newtons for an arm's speeds).
+        """
+        span = self.config.timeout
+        if prediction.path is None:
+            state, wrench = prediction.state, self.dynamics.sensor_wrench
+            prediction.path = tuple(
+                wrench(*self._held(state, a), state.ddq).copy() for a in (0.5 * span, span))
+        middle, end = prediction.path
+        x = age / span
+        # Lagrange weights on nodes 0, 1/2, 1.
+        return (prediction.load * (2.0 * x - 1.0) * (x - 1.0) + middle * 4.0 * x * (1.0 - x)
+                + end * x * (2.0 * x - 1.0))
+
+    def _drift(self, prediction: Prediction, age: float) -> np.ndarray:
+        """
+        Bound on what holding q̈ for ``age`` (s) misses on the load, N and N m.
+
+        With |jerk| <= J the held q̈ is off by at most J a, q̇ by J a² / 2 and q by J a³ / 6;
+        each times the load's sensitivity to it. The last two are evaluated once the drift
+        of q̇ reaches ``_DRIFT_FLOOR``: below, they stay under |∂L/∂q̇| × 1e-4 rad/s.
+        """
+        jerk = self.config.max_jerk
+        widening = prediction.sensitivity @ np.full(self.dynamics.n, jerk * age)
+        velocity_drift = 0.5 * jerk * age * age
+        if velocity_drift <= _DRIFT_FLOOR:
+            return widening
+        if prediction.drift is None:
+            prediction.drift = self._sensitivities(prediction.state, prediction.load)
+        to_velocity, to_position = prediction.drift
+        return (widening + to_velocity.sum(axis=1) * velocity_drift
+                + to_position.sum(axis=1) * (velocity_drift * age / 3.0))
+
+    def _sensitivities(self, state: KinematicState, load: np.ndarray) -> tuple:
+        """|∂L/∂q̇| and |∂L/∂q| (6, n) at a state, by finite differences."""
+        wrench, n = self.dynamics.sensor_wrench, self.dynamics.n
+        to_velocity = np.empty((6, n))
+        to_position = np.empty((6, n))
+        for j in range(n):
+            step = np.zeros(n)
+            # L is quadratic in q̇: a central difference is exact at any step.
+            step[j] = 1.0
+            to_velocity[:, j] = 0.5 * (wrench(state.q, state.dq + step, state.ddq)
+                                       - wrench(state.q, state.dq - step, state.ddq))
+            step[j] = _POSITION_STEP
+            to_position[:, j] = (wrench(state.q + step, state.dq, state.ddq)
+                                 - load) / _POSITION_STEP
+        return np.abs(to_velocity), np.abs(to_position)
 
     def settled(self, stamp: float) -> Optional[Tuple[np.ndarray, np.ndarray, Prediction]]:
         """

@@ -71,7 +71,7 @@ class SettledStage:
         -------
         tuple of (float, numpy.ndarray)
             (stamp (s), (6,) settled compensated wrench [N, N m]) of each sample judged now,
-            oldest first.
+            oldest first: what ``~/compensated_wrench`` publishes.
 
         """
         predictor, pending = self._predictor, self._pending

@@ -1,32 +1,37 @@
 """
 Tests of collision_detector.joint_state: name matching, interpolation and the q̈ estimates.
 
-Every motion here is analytic (linear, quadratic, a smooth q̈ ramp), so the state the buffer
-should answer is known exactly at any stamp; the noise figures come from least-squares
-theory.
+Every motion here is analytic (polynomials, sinusoids, q̇ integrated exactly from a
+piecewise-constant jerk), so the state the buffer should answer is known exactly at any
+stamp. The causal bound is checked against the truth (it must never be exceeded by a
+motion within the jerk bound) and shown tight (a jerk shaped against the estimate's kernel
+attains it); the noise figures come from least-squares theory.
 """
 
 import math
-from types import SimpleNamespace
 
+from collision_detector.joint_state import derive_windows
+from collision_detector.joint_state import fit_weights
+from collision_detector.joint_state import jerk_gain
 from collision_detector.joint_state import JointStateBuffer
 from collision_detector.joint_state import JointStateConfig
+from collision_detector.joint_state import velocity_noise
 import numpy as np
 import pytest
 
 NAMES = ('j1', 'j2', 'j3')
 T0 = 100.0
+EPOCH = 1.8e9  # a wall-clock stamp of 2027: float64 resolves 2.4e-7 s there
 H = 0.002  # 500 Hz
 V0 = np.array([0.3, -0.2, 0.05])
 Q0 = np.array([0.1, -0.4, 1.2])
 A = np.array([0.3491, 0.1746, -0.4363])
-# Samples at 500 Hz that reach well past the causal warm-up (1.5 accel windows = 30 ms).
 HISTORY = 25
-WARM_UP_REASON = 'joint-state history too short to bound q̈'
+WARM_UP_REASON = 'joint-state history warming up (q̈ not yet bounded)'
 
 
-def _quadratic(t):
-    tau = t - T0
+def _quadratic(t, start=T0):
+    tau = t - start
     return Q0 + V0 * tau + 0.5 * A * tau * tau, V0 + A * tau
 
 
@@ -38,25 +43,49 @@ def _feed(buffer, motion, count, velocities=True, start=T0, period=H):
     return stamps
 
 
-def _ramp(amplitude, duration, start):
-    """Return a motion at rest until ``start``, q̈ rising as a cosine to ``amplitude``."""
-    omega = math.pi / duration
+class _JerkMotion:
+    """
+    One joint whose jerk is piecewise constant on a fine grid: q, q̇, q̈ integrated exactly.
 
-    def motion(t):
-        tau = t - start
-        if tau <= 0.0:
-            return 0.0, 0.0, 0.0
-        if tau <= duration:
-            ddq = 0.5 * amplitude * (1.0 - math.cos(omega * tau))
-            dq = 0.5 * amplitude * (tau - math.sin(omega * tau) / omega)
-            q = 0.5 * amplitude * (0.5 * tau * tau + (math.cos(omega * tau) - 1.0) / omega ** 2)
-            return q, dq, ddq
-        q_end = 0.5 * amplitude * (0.5 * duration ** 2 - 2.0 / omega ** 2)
-        dq_end = 0.5 * amplitude * duration
-        rest = tau - duration
-        return (q_end + dq_end * rest + 0.5 * amplitude * rest * rest,
-                dq_end + amplitude * rest, amplitude)
-    return motion
+    Parameters
+    ----------
+    jerks : numpy.ndarray
+        (m,) jerk on each cell of ``step`` s from ``start``, rad/s^3.
+
+    """
+
+    def __init__(self, jerks, step, start, q0=0.2, v0=0.1, a0=-0.3):
+        self.jerks, self.step, self.start = np.asarray(jerks, dtype=float), step, start
+        # State at each cell's start, integrated cell by cell in closed form.
+        a = a0 + np.concatenate(([0.0], np.cumsum(self.jerks * step)))
+        v = np.empty_like(a)
+        q = np.empty_like(a)
+        v[0], q[0] = v0, q0
+        for k, jerk in enumerate(self.jerks):
+            v[k + 1] = v[k] + a[k] * step + 0.5 * jerk * step ** 2
+            q[k + 1] = q[k] + v[k] * step + 0.5 * a[k] * step ** 2 + jerk * step ** 3 / 6.0
+        self.q, self.v, self.a = q, v, a
+
+    def __call__(self, t):
+        k = min(max(int((t - self.start) // self.step), 0), len(self.jerks) - 1)
+        u, jerk = (t - self.start) - k * self.step, self.jerks[k]
+        return (self.q[k] + self.v[k] * u + 0.5 * self.a[k] * u * u + jerk * u ** 3 / 6.0,
+                self.v[k] + self.a[k] * u + 0.5 * jerk * u * u,
+                self.a[k] + jerk * u)
+
+
+def _run_one_joint(motion, stamps, noise=0.0, seed=0, config=JointStateConfig()):
+    """Feed one joint live; return the truth, the causal estimate and its bound per sample."""
+    rng = np.random.default_rng(seed)
+    buffer = JointStateBuffer(['j'], config)
+    rows = []
+    for t in stamps:
+        q, dq, ddq = motion(t)
+        assert buffer.add(t, ['j'], [q], [dq + noise * rng.standard_normal()]) is None
+        state, _ = buffer.causal()
+        if state is not None:
+            rows.append((ddq, state.ddq[0], state.ddq_uncertainty[0]))
+    return buffer, np.array(rows)
 
 
 def test_names_in_any_order_and_extra_joints_map_by_name():
@@ -79,6 +108,253 @@ def test_names_in_any_order_and_extra_joints_map_by_name():
     np.testing.assert_allclose(state.q, q, atol=1e-12)
     np.testing.assert_allclose(state.dq, dq, atol=1e-12)
     np.testing.assert_allclose(state.ddq, A, atol=1e-6)
+
+
+def test_weights_and_jerk_gain_match_hand_worked_cases():
+    # Three samples h apart ending at 0: the least-squares slope is (v0 - v_-2h) / 2h.
+    h = 0.01
+    offsets = np.array([-2 * h, -h, 0.0])
+    weights = fit_weights(offsets, 1)
+    np.testing.assert_allclose(weights[1], [-1 / (2 * h), 0.0, 1 / (2 * h)], atol=1e-9)
+    # Its kernel K(s) = -(s + 2h) / 2h on [-2h, 0] (the middle weight is zero): ∫|K| = h,
+    # the lag of a slope centred h back under a constant jerk.
+    assert jerk_gain(offsets, weights[1]) == pytest.approx(h, rel=1e-12)
+    # Centred symmetric slope over -h, 0, h: K = (s + h) / 2h on [-h, 0] and its mirror,
+    # ∫|K| = h / 2.
+    offsets = np.array([-h, 0.0, h])
+    assert jerk_gain(offsets, fit_weights(offsets, 2)[1]) == pytest.approx(h / 2, rel=1e-12)
+
+
+@pytest.mark.parametrize('order', [1, 2])
+def test_jerk_bound_is_attained_by_the_jerk_shaped_against_the_kernel(order):
+    # The jerk J sign K(s) (K the causal estimate's Peano kernel) makes the estimate err by
+    # exactly J ∫|K|; integrated here on a grid 200 times finer than the samples.
+    h, count, jerk_bound = 0.002, 7, 20.0
+    offsets = -h * np.arange(count)[::-1]
+    weights = fit_weights(offsets, order)[1]
+    fine = 200
+    cells = (np.arange((count - 1) * fine) + 0.5) * (h / fine) - (count - 1) * h
+    kernel = np.array([np.sum(weights * np.maximum(s - offsets, 0.0)) for s in cells])
+    motion = _JerkMotion(jerk_bound * np.sign(kernel), h / fine, -(count - 1) * h)
+    samples = np.array([motion(t)[1] for t in offsets])
+    error = weights @ samples - motion(0.0)[2]
+    assert abs(error) == pytest.approx(jerk_bound * jerk_gain(offsets, weights), rel=1e-3)
+
+
+@pytest.mark.parametrize('start', [T0, EPOCH])
+@pytest.mark.parametrize('rate', [50.0, 125.0, 500.0, 1000.0])
+def test_causal_bound_is_never_exceeded_by_motions_within_the_jerk_bound(start, rate):
+    # Random jerk, piecewise constant over 1-20 ms cells, within ±max_jerk; encoder-grade
+    # noise. The bound (J ∫|K| + 3σ‖w‖) must hold at every sample.
+    config = JointStateConfig()
+    rng = np.random.default_rng(int(rate))
+    cells = rng.uniform(0.001, 0.02, 400)
+    jerks = np.repeat(rng.uniform(-1.0, 1.0, 400) * config.max_jerk,
+                      np.maximum((cells / 1e-4).astype(int), 1))
+    motion = _JerkMotion(jerks, 1e-4, start)
+    stamps = start + np.arange(int(3.0 * rate)) / rate
+    stamps = stamps[stamps < start + jerks.size * 1e-4]
+    buffer, rows = _run_one_joint(motion, stamps, noise=2e-5, seed=int(rate))
+    truth, estimate, bound = rows.T
+    error = np.abs(estimate - truth)
+    assert np.all(error <= bound), (np.max(error - bound), buffer.windows)
+    # Not vacuous: the motion uses a fair part of the bound.
+    assert np.max(error / bound) > 0.3
+
+
+def test_causal_estimate_is_exact_for_constant_acceleration_and_lags_a_constant_jerk():
+    config = JointStateConfig()
+    jerk = 0.7 * config.max_jerk
+    motion = _JerkMotion(np.full(2000, jerk), 1e-4, T0)
+    buffer, rows = _run_one_joint(motion, T0 + H * np.arange(90))
+    windows = buffer.windows
+    truth, estimate, bound = rows.T
+    # A linear fit of q̇ over n samples h apart is q̈ at the window's centre: the jerk's
+    # lag of (n - 1) h / 2; the quadratic fit has none.
+    lag = 0.0 if windows.causal_order == 2 else 0.5 * (windows.causal_samples - 1) * H
+    np.testing.assert_allclose(truth - estimate, jerk * lag, atol=1e-9)
+    assert np.all(np.abs(truth - estimate) <= bound)
+    buffer, rows = _run_one_joint(_JerkMotion(np.zeros(2000), 1e-4, T0), T0 + H * np.arange(60))
+    np.testing.assert_allclose(rows[:, 1], rows[:, 0], atol=1e-9)
+
+
+def test_derived_windows_follow_the_rate_and_the_noise():
+    config = JointStateConfig()
+    windows = {rate: derive_windows(1.0 / rate, np.full(3, 2e-4), config)
+               for rate in (50.0, 100.0, 125.0, 250.0, 500.0, 1000.0)}
+    # A slow stream needs a longer look-ahead: at least two samples on each side.
+    assert windows[50.0].lookahead == pytest.approx(0.04)
+    assert windows[100.0].lookahead > windows[500.0].lookahead > windows[1000.0].lookahead
+    assert windows[1000.0].lookahead < 0.02
+    for rate, chosen in windows.items():
+        assert chosen.lookahead * rate >= config.min_side_samples - 1e-9
+        # Its noise (least squares) is within the target, unless the limit stopped it.
+        offsets = np.arange(-round(chosen.lookahead * rate), round(chosen.lookahead * rate) + 1)
+        slope = fit_weights(offsets / rate, 2)[1]
+        assert 2e-4 * np.linalg.norm(slope) <= config.settled_noise
+    # More noise: longer windows, a larger bound; more jerk: a shorter causal window.
+    quiet = derive_windows(0.002, np.full(3, 2e-5), config)
+    noisy = derive_windows(0.002, np.full(3, 2e-3), config)
+    assert quiet.causal_samples < windows[500.0].causal_samples < noisy.causal_samples
+    assert quiet.lookahead < windows[500.0].lookahead < noisy.lookahead
+    assert quiet.causal_bound < windows[500.0].causal_bound < noisy.causal_bound
+    jerky = derive_windows(0.002, np.full(3, 2e-4), JointStateConfig(max_jerk=200.0))
+    assert jerky.causal_samples < windows[500.0].causal_samples
+    # The chosen causal window's bound is the least among all candidate windows.
+    for order in (1, 2):
+        for count in range(order + 2, config.max_causal_samples + 1):
+            offsets = -0.002 * np.arange(count)[::-1]
+            slope = fit_weights(offsets, order)[1]
+            bound = (config.max_jerk * jerk_gain(offsets, slope)
+                     + 3.0 * 2e-4 * np.linalg.norm(slope))
+            assert bound >= windows[500.0].causal_bound - 1e-12
+
+
+@pytest.mark.parametrize('midpoint', [False, True])
+def test_velocity_noise_is_measured_through_the_motion(midpoint):
+    rng = np.random.default_rng(7)
+    t = np.arange(400) * H
+    smooth = 0.8 * np.sin(2.4 * t)[:, None] * np.ones(3)
+    if midpoint:
+        sigma_q = np.array([1e-6, 3e-6, 1e-5])
+        positions = -0.8 / 2.4 * np.cos(2.4 * t)[:, None] + sigma_q * rng.standard_normal((400, 3))
+        values = np.diff(positions, axis=0) / H
+        expected = math.sqrt(2.0) * sigma_q / H
+    else:
+        expected = np.array([1e-4, 2e-4, 1e-3])
+        values = smooth + expected * rng.standard_normal((400, 3))
+    np.testing.assert_allclose(velocity_noise(values, midpoint), expected, rtol=0.2)
+
+
+@pytest.mark.parametrize('start', [T0, EPOCH])
+def test_centred_estimate_is_exact_for_a_constant_jerk_and_its_noise_matches_theory(start):
+    # q cubic (constant jerk): the centred quadratic fit of q̇ is exact at its centre.
+    coefficients = np.array([[0.1, 0.3, 0.2, -2.5], [-0.4, -0.2, 0.1, 3.0],
+                             [1.2, 0.05, -0.2, 1.6]])
+
+    def cubic(t):
+        tau = t - start
+        powers = tau ** np.arange(4)
+        q = coefficients @ powers
+        dq = coefficients[:, 1:] @ (np.arange(1, 4) * powers[:3])
+        ddq = coefficients[:, 2:] @ (np.array([2.0, 6.0]) * powers[:2])
+        return q, dq, ddq
+
+    buffer = JointStateBuffer(NAMES, JointStateConfig(capacity=512))
+    stamps = start + H * np.arange(200)
+    for t in stamps:
+        q, dq, _ = cubic(t)
+        assert buffer.add(t, NAMES, q, dq) is None
+    tolerance = 1e-6 if start == T0 else 2e-3  # epoch: stamp rounding on a moving q̇
+    for t in stamps[20:-20:7]:
+        state, reason = buffer.state_at(float(t), centred=True)
+        assert reason is None
+        np.testing.assert_allclose(state.ddq, cubic(t)[2], atol=tolerance)
+        assert np.all(np.abs(state.ddq - cubic(t)[2]) <= state.ddq_uncertainty + 1e-9)
+
+    sigma = 2e-4
+    rng = np.random.default_rng(5)
+    buffer = JointStateBuffer(NAMES, JointStateConfig(capacity=4000))
+    stamps = start + H * np.arange(2500)
+    for t in stamps:
+        q, dq = _quadratic(t, start)
+        assert buffer.add(t, NAMES, q, dq + sigma * rng.standard_normal(3)) is None
+    lookahead = buffer.lookahead
+    side = round(lookahead / H)
+    theory = sigma * np.linalg.norm(fit_weights(H * np.arange(-side, side + 1), 2)[1])
+    assert theory <= JointStateConfig().settled_noise
+    errors = np.array([buffer.state_at(float(t), centred=True)[0].ddq - A
+                       for t in stamps[40:-40]])
+    measured = np.std(errors, axis=0)
+    assert np.all(measured < 1.3 * theory) and np.all(measured > theory / 1.3)
+    assert np.all(np.abs(np.mean(errors, axis=0)) < 0.2 * theory)
+
+
+def test_causal_estimate_waits_for_the_noise_estimate_and_its_window():
+    for velocities in (True, False):
+        buffer = JointStateBuffer(NAMES)
+        ready = None
+        for k in range(30):
+            t = T0 + H * k
+            q, dq = _quadratic(t)
+            assert buffer.add(t, NAMES, q, dq if velocities else ()) is None
+            state, reason = buffer.state_at(t)
+            if k < (2 if velocities else 3):
+                assert reason == 'no joint states yet'
+            elif buffer.windows is None:
+                assert reason == WARM_UP_REASON
+            elif reason is None and ready is None:
+                ready = k
+                np.testing.assert_allclose(state.ddq, A, atol=1e-6)
+        # Eight q̇ samples measure the noise (zero here: the shortest window serves).
+        assert ready == (7 if velocities else 8)
+
+
+@pytest.mark.parametrize('velocities', [True, False])
+def test_constant_acceleration_extrapolation_and_both_ddq_estimates(velocities):
+    config = JointStateConfig()
+    buffer = JointStateBuffer(NAMES, config)
+    stamps = _feed(buffer, _quadratic, 60, velocities=velocities)
+    for ahead in (0.0003, 0.0011, 0.004, 0.6 * config.timeout):
+        stamp = stamps[-1] + ahead
+        state, reason = buffer.state_at(stamp)
+        assert reason is None
+        q, dq = _quadratic(stamp)
+        np.testing.assert_allclose(state.ddq, A, atol=1e-6)
+        np.testing.assert_allclose(state.dq, dq, atol=1e-8)
+        np.testing.assert_allclose(state.q, q, atol=1e-9)
+        # Holding q̈ errs by at most max_jerk × age: the bound says so.
+        assert np.all(state.ddq_uncertainty >= config.max_jerk * ahead)
+    stamp = stamps[30] + 0.0007
+    assert buffer.covers(stamp)
+    state, reason = buffer.state_at(stamp, centred=True)
+    assert reason is None
+    np.testing.assert_allclose(state.ddq, A, atol=1e-6)
+    np.testing.assert_allclose(state.dq, _quadratic(stamp)[1], atol=1e-9)
+    np.testing.assert_allclose(state.q, _quadratic(stamp)[0], atol=1e-12)
+    late = stamps[-1] - 0.5 * buffer.lookahead
+    assert not buffer.covers(late)
+    assert buffer.state_at(late, centred=True)[0] is None
+
+
+def test_positions_only_recover_velocity_and_acceleration_of_quadratic_motion():
+    buffer = JointStateBuffer(NAMES)
+    stamps = _feed(buffer, _quadratic, 40, velocities=False)
+    for stamp in np.linspace(stamps[12], stamps[-1] + 0.003, 37):
+        for centred in (False, True):
+            if centred and not buffer.covers(stamp):
+                continue
+            state, reason = buffer.state_at(stamp, centred=centred)
+            assert reason is None
+            q, dq = _quadratic(stamp)
+            np.testing.assert_allclose(state.dq, dq, atol=1e-8)
+            np.testing.assert_allclose(state.ddq, A, atol=1e-6)
+            if stamp > stamps[-1] or centred:
+                np.testing.assert_allclose(state.q, q, atol=1e-9)
+
+
+def test_q_interpolation_is_exact_for_linear_motion():
+    buffer = JointStateBuffer(NAMES)
+    rng = np.random.default_rng(2)
+    stamps = T0 + np.cumsum(rng.uniform(0.001, 0.004, 40))
+
+    def linear(t):
+        return Q0 + V0 * (t - T0), V0
+
+    for t in stamps:
+        assert buffer.add(t, NAMES, *linear(t)) is None
+    checked = 0
+    for stamp in rng.uniform(stamps[0], stamps[-1], 80):
+        for centred in (False, True):
+            state, reason = buffer.state_at(stamp, centred=centred)
+            if centred and reason is not None:
+                continue  # too near an end for a centred window
+            assert reason is None
+            checked += centred
+            np.testing.assert_allclose(state.q, linear(stamp)[0], atol=1e-12)
+            np.testing.assert_allclose(state.dq, V0, atol=1e-12)
+            np.testing.assert_allclose(state.ddq, 0.0, atol=1e-9)
+    assert checked > 40
 
 
 def _bad_messages(q, dq):
@@ -132,25 +408,6 @@ def test_bad_velocities_fall_back_to_positions(bad):
         assert np.all(np.abs(state.dq) < 1.0)
 
 
-def test_q_interpolation_is_exact_for_linear_motion():
-    buffer = JointStateBuffer(NAMES)
-    rng = np.random.default_rng(2)
-    stamps = T0 + np.cumsum(rng.uniform(0.001, 0.004, 30))
-
-    def linear(t):
-        return Q0 + V0 * (t - T0), V0
-
-    for t in stamps:
-        assert buffer.add(t, NAMES, *linear(t)) is None
-    for stamp in rng.uniform(stamps[0], stamps[-1], 50):
-        for centred in (False, True):
-            state, reason = buffer.state_at(stamp, centred=centred)
-            assert reason is None
-            np.testing.assert_allclose(state.q, linear(stamp)[0], atol=1e-12)
-            np.testing.assert_allclose(state.dq, V0, atol=1e-12)
-            np.testing.assert_allclose(state.ddq, 0.0, atol=1e-9)
-
-
 def test_dq_interpolation_is_exact_for_constant_acceleration():
     buffer = JointStateBuffer(NAMES)
     rng = np.random.default_rng(3)
@@ -163,235 +420,6 @@ def test_dq_interpolation_is_exact_for_constant_acceleration():
         # Linear interpolation of a parabola errs by at most a h² / 8 (h the gap).
         gap = np.max(np.diff(stamps))
         assert np.all(np.abs(state.q - _quadratic(stamp)[0]) <= np.abs(A) * gap ** 2 / 8 + 1e-12)
-
-
-@pytest.mark.parametrize('velocities', [True, False])
-def test_constant_acceleration_extrapolation_and_both_ddq_estimates(velocities):
-    config = JointStateConfig()
-    buffer = JointStateBuffer(NAMES, config)
-    stamps = _feed(buffer, _quadratic, 60, velocities=velocities)
-    # Past the newest sample (still inside the timeout): extrapolated with q̈.
-    for ahead in (0.0003, 0.0011, 0.004, 0.6 * config.timeout):
-        stamp = stamps[-1] + ahead
-        state, reason = buffer.state_at(stamp)
-        assert reason is None
-        q, dq = _quadratic(stamp)
-        np.testing.assert_allclose(state.ddq, A, atol=1e-6)
-        np.testing.assert_allclose(state.dq, dq, atol=1e-8)
-        np.testing.assert_allclose(state.q, q, atol=1e-9)
-    # Centred, where the joint states reach the look-ahead.
-    stamp = stamps[30] + 0.0007
-    assert buffer.latest_stamp >= stamp + config.lookahead
-    state, reason = buffer.state_at(stamp, centred=True)
-    assert reason is None
-    np.testing.assert_allclose(state.ddq, A, atol=1e-6)
-    np.testing.assert_allclose(state.dq, _quadratic(stamp)[1], atol=1e-9)
-
-
-def test_positions_only_recover_velocity_and_acceleration_of_quadratic_motion():
-    buffer = JointStateBuffer(NAMES)
-    stamps = _feed(buffer, _quadratic, 40, velocities=False)
-    for stamp in np.linspace(stamps[5], stamps[-1] + 0.003, 37):
-        for centred in (False, True):
-            state, reason = buffer.state_at(stamp, centred=centred)
-            assert reason is None
-            q, dq = _quadratic(stamp)
-            np.testing.assert_allclose(state.dq, dq, atol=1e-8)
-            np.testing.assert_allclose(state.ddq, A, atol=1e-6)
-            if stamp > stamps[-1]:
-                np.testing.assert_allclose(state.q, q, atol=1e-9)
-
-
-def _ramp_run(noise, seed=4, duration=0.05, config=JointStateConfig()):
-    """Feed a q̈ ramp live; return the truth, both estimates, the bound and the phases."""
-    amplitude, start = 0.4363, T0 + 0.1
-    motion = _ramp(amplitude, duration, start)
-    rng = np.random.default_rng(seed)
-    buffer = JointStateBuffer(['j'], config)
-    joint_stamps = T0 + H * np.arange(150)
-    # The wrenches start once the causal warm-up (30 ms of history) is over.
-    wrench_stamps = T0 + 0.04 + 0.00031 + 0.001 * np.arange(210)
-    causal = []
-    causal_bound = []
-    ages = []
-    j = 0
-    for stamp in wrench_stamps:
-        while j < len(joint_stamps) and joint_stamps[j] <= stamp:
-            q, dq, _ = motion(joint_stamps[j])
-            assert buffer.add(joint_stamps[j], ['j'], [q],
-                              [dq + noise * rng.standard_normal()]) is None
-            j += 1
-        state, reason = buffer.state_at(stamp)
-        assert reason is None
-        causal.append(state.ddq[0])
-        causal_bound.append(state.ddq_uncertainty[0])
-        ages.append(stamp - buffer.latest_stamp)
-    # Centred estimates once every joint state is in.
-    while j < len(joint_stamps):
-        q, dq, _ = motion(joint_stamps[j])
-        buffer.add(joint_stamps[j], ['j'], [q], [dq + noise * rng.standard_normal()])
-        j += 1
-    centred = []
-    for stamp in wrench_stamps:
-        assert buffer.latest_stamp >= stamp + config.lookahead
-        state, _ = buffer.state_at(stamp, centred=True)
-        centred.append(state.ddq[0])
-    ages = np.array(ages)
-    assert np.all((ages > 0.0) & (ages < H + 0.001))
-    window = config.accel_window
-    return SimpleNamespace(
-        truth=np.array([motion(t)[2] for t in wrench_stamps]),
-        causal=np.array(causal), bound=np.array(causal_bound), centred=np.array(centred),
-        # What a jerk within max_jerk can make the causal slope err by (window lag + age).
-        jerk_floor=config.max_jerk * (0.5 * window + ages),
-        peak_jerk=0.5 * math.pi * amplitude / duration,
-        in_ramp=(wrench_stamps > start) & (wrench_stamps < start + duration + 0.04),
-        steady=((wrench_stamps < start - 0.001)
-                | (wrench_stamps > start + duration + 2.0 * window + 0.001)))
-
-
-def test_causal_estimate_waits_for_enough_history():
-    # Dyadic times and window: the 1.5-window boundary is met exactly, without rounding.
-    period = 2.0 ** -9
-    config = JointStateConfig(accel_window=2.0 ** -6, lookahead=2.0 ** -7, timeout=1.0)
-    first_ready = []
-    for velocities in (True, False):
-        buffer = JointStateBuffer(NAMES, config)
-        ready = None
-        # Velocities from positions are stamped between samples: one sample more needed.
-        shift = 0.0 if velocities else 0.5 * period
-        for k in range(40):
-            t = 64.0 + period * k
-            q, dq = _quadratic(t)
-            assert buffer.add(t, NAMES, q, dq if velocities else ()) is None
-            velocity_count = k + 1 if velocities else k
-            # From the oldest velocity sample to the newest.
-            history = (t - shift) - (64.0 + shift)
-            causal, causal_reason = buffer.state_at(t)
-            centred, centred_reason = buffer.state_at(t - config.lookahead, centred=True)
-            if velocity_count < 3:
-                assert causal is None and causal_reason == 'no joint states yet'
-                assert centred is None and centred_reason == 'no joint states yet'
-                continue
-            if t - config.lookahead >= 64.0:
-                # The centred estimate needs only three samples in its window.
-                assert centred_reason is None
-                np.testing.assert_allclose(centred.ddq, A, atol=1e-6)
-            if history < 1.5 * config.accel_window:
-                assert causal is None and causal_reason == WARM_UP_REASON, (velocities, k)
-            else:
-                assert causal_reason is None, (velocities, k)
-                np.testing.assert_allclose(causal.ddq, A, atol=1e-6)
-                ready = k if ready is None else ready
-        first_ready.append(ready)
-    # Ready exactly when the velocities reach 1.5 windows (12 periods) back: at the 13th
-    # sample with velocities, at the 14th without.
-    assert first_ready == [12, 13]
-
-
-def test_centred_ddq_is_far_more_accurate_than_causal_during_a_jerk():
-    run = _ramp_run(noise=0.0)
-    causal_error = np.abs(run.causal - run.truth)
-    centred_error = np.abs(run.centred - run.truth)
-    in_ramp, steady = run.in_ramp, run.steady
-    # Sanity of the scenario: the causal fit lags by half its window, ~ jerk * 10 ms.
-    assert causal_error[in_ramp].max() > 0.03
-    assert centred_error[in_ramp].max() < 0.2 * causal_error[in_ramp].max()
-    assert np.sqrt(np.mean(centred_error[in_ramp] ** 2)) < \
-        0.1 * np.sqrt(np.mean(causal_error[in_ramp] ** 2))
-    # Constant-acceleration phases: both exact (the centred window then lies in one phase).
-    assert np.all(causal_error[steady] < 1e-6)
-    # (before the ramp, leave out the last 12 ms: the look-ahead reaches into it)
-    assert np.all(centred_error[steady & (run.truth == 0.0)][:-12] < 1e-6)
-    assert np.all(centred_error[steady & (run.truth != 0.0)] < 1e-6)
-
-
-def _uncovered_message(error, bound, where):
-    uncovered = where & (error > bound + 1e-9)
-    if not np.any(uncovered):
-        return ''
-    worst = np.argmax(np.where(uncovered, error - bound, -np.inf))
-    return (f'{np.count_nonzero(uncovered)} of {np.count_nonzero(where)} ramp samples '
-            f'uncovered; worst error {error[worst]:.4f} rad/s^2 against a bound of '
-            f'{bound[worst]:.4f}')
-
-
-@pytest.mark.parametrize('duration, max_jerk', [(0.05, None), (0.01, 70.0)])
-def test_causal_bound_covers_the_causal_error_during_a_jerk(duration, max_jerk):
-    # The default 50 ms ramp peaks at 13.7 rad/s^3, within the default max_jerk (20); the
-    # 10 ms ramp peaks at 68.5 rad/s^3, so the config declares a max_jerk above it.
-    config = JointStateConfig() if max_jerk is None else JointStateConfig(max_jerk=max_jerk)
-    run = _ramp_run(noise=0.0, duration=duration, config=config)
-    assert run.peak_jerk <= config.max_jerk
-    error = np.abs(run.causal - run.truth)
-    # Within max_jerk the slope's lag alone is bounded: a guarantee, at every ramp sample.
-    assert not _uncovered_message(error, run.jerk_floor, run.in_ramp), \
-        _uncovered_message(error, run.jerk_floor, run.in_ramp)
-    assert not _uncovered_message(error, run.bound, run.in_ramp), \
-        _uncovered_message(error, run.bound, run.in_ramp)
-    # Sanity: the ramp does make the causal estimate err, by a fair part of the floor.
-    assert np.max(error[run.in_ramp] / run.jerk_floor[run.in_ramp]) > 0.5
-    # Once both windows of the causal fit lie in the constant phase the change term and the
-    # fit's 3 sigma vanish: the bound is the jerk floor.
-    np.testing.assert_allclose(run.bound[run.steady], run.jerk_floor[run.steady], atol=1e-6)
-    assert np.all(run.bound >= run.jerk_floor - 1e-12)
-
-
-def test_causal_bound_beyond_max_jerk_relies_on_the_change_term():
-    # A 20 ms ramp peaks at 34.3 rad/s^3, above the default max_jerk (20): the floor alone
-    # no longer covers the lag, no guarantee is left, but the change term still catches it.
-    config = JointStateConfig()
-    run = _ramp_run(noise=0.0, duration=0.02, config=config)
-    assert run.peak_jerk > config.max_jerk
-    error = np.abs(run.causal - run.truth)
-    assert np.any(run.in_ramp & (error > run.jerk_floor + 0.02))
-    assert not _uncovered_message(error, run.bound, run.in_ramp), \
-        _uncovered_message(error, run.bound, run.in_ramp)
-    # Without the change term the same motion is not covered.
-    blind = _ramp_run(noise=0.0, duration=0.02,
-                      config=JointStateConfig(uncertainty_gain=0.0))
-    np.testing.assert_allclose(blind.causal, run.causal, atol=1e-12)
-    assert np.any(blind.in_ramp & (error > blind.bound + 0.01))
-
-
-def test_causal_bound_with_encoder_noise_is_small_in_steady_phases():
-    sigma = 2e-4
-    run = _ramp_run(noise=sigma)
-    config = JointStateConfig()
-    steady = run.steady
-    # Standard error of a least-squares slope over the causal window's samples.
-    offsets = H * np.arange(round(config.accel_window / H) + 1)
-    slope_sigma = sigma / math.sqrt(np.sum((offsets - offsets.mean()) ** 2))
-    # Bound = jerk floor + gain * |change of two independent slopes| + 3 sigma: in the
-    # constant phases the part above the floor is noise only, mean about 5.2 sigma.
-    excess = run.bound[steady] - run.jerk_floor[steady]
-    assert np.all(excess >= 0.0)
-    assert 4.0 * slope_sigma < np.mean(excess) < 7.0 * slope_sigma
-    # The noise itself is covered everywhere: the floor alone is ~20 slope sigmas.
-    error = np.abs(run.causal - run.truth)
-    assert np.all(error[steady] <= run.bound[steady])
-    assert np.mean(error[steady] <= run.bound[steady] - run.jerk_floor[steady]) > 0.97
-
-
-def test_centred_ddq_noise_matches_least_squares_theory():
-    sigma = 2e-4
-    config = JointStateConfig()
-    rng = np.random.default_rng(5)
-    buffer = JointStateBuffer(NAMES, JointStateConfig(capacity=4000))
-    count = 2500
-    stamps = T0 + H * np.arange(count)
-    for t in stamps:
-        q, dq = _quadratic(t)
-        assert buffer.add(t, NAMES, q, dq + sigma * rng.standard_normal(3)) is None
-    wrench = np.arange(stamps[10], stamps[-10], 0.001) + 0.00023
-    errors = np.array([buffer.state_at(t, centred=True)[0].ddq - A for t in wrench])
-    window = 2.0 * config.lookahead
-    samples = window / H + 1
-    theory = sigma * math.sqrt(12.0 / samples) / window
-    measured = np.std(errors, axis=0)
-    assert np.all(measured < 1.5 * theory)
-    assert np.all(measured > theory / 1.5)
-    assert np.all(np.abs(np.mean(errors, axis=0)) < 0.2 * theory)
 
 
 def test_timeout_and_stamps_before_the_buffer_are_unknown():
@@ -456,9 +484,9 @@ def test_reset_forgets_everything():
     assert state is None and reason
     # Time may start over after a reset: earlier stamps are accepted again, and the history
     # before the reset does not count towards the causal warm-up.
-    earlier = _feed(buffer, _quadratic, 10, start=T0 - 1.0)
+    earlier = _feed(buffer, _quadratic, 5, start=T0 - 1.0)
     assert buffer.state_at(earlier[-1]) == (None, WARM_UP_REASON)
-    earlier = _feed(buffer, _quadratic, HISTORY - 10, start=earlier[-1] + H)
+    earlier = _feed(buffer, _quadratic, HISTORY - 5, start=earlier[-1] + H)
     state, reason = buffer.state_at(earlier[-1])
     assert reason is None
     np.testing.assert_allclose(state.q, _quadratic(earlier[-1])[0], atol=1e-12)

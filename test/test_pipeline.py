@@ -24,7 +24,8 @@ WRENCH_PERIOD = 0.001
 WRENCH_OFFSET = 0.00011
 
 
-WARM_UP = 2 * JointStateConfig().accel_window
+# The joint-state buffer measures the stream's noise over its first eight samples.
+WARM_UP = 0.03
 
 
 def _rx(angle):
@@ -211,8 +212,9 @@ def test_push_during_motion_is_detected_at_once_and_located(robot):
 
 def test_small_push_missed_by_the_immediate_stage_is_caught_after_the_lookahead(
         paper_params):
-    dynamics, pipeline = _setup(paper_params)
-    # Brisk motion: high jerk, so the immediate stage's force thresholds widen to ~2 N.
+    # A very cautious jerk bound (the motion's jerk is up to 53 rad/s^3): the immediate
+    # stage's thresholds widen by several N and N m.
+    dynamics, pipeline = _setup(paper_params, joint_state=JointStateConfig(max_jerk=2000.0))
     motion = _sinusoids(dynamics.n, seed=4, amplitude=(0.03, 0.04), omega=(9.0, 11.0))
     # 2 N nearly along z on link 1, near the axis: little moment, so only the force channel
     # (nominal 0.49 N) can see it.
@@ -229,16 +231,20 @@ def test_small_push_missed_by_the_immediate_stage_is_caught_after_the_lookahead(
     immediate = [bool(np.any(np.abs(r.compensated) > r.thresholds))
                  for r in results[first_push:first_push + 5]]
     assert not any(immediate)
-    lookahead = pipeline.config.joint_state.lookahead
+    lookahead = pipeline.predictor.lookahead
     detected = [r.stamp for r in results[first_push:] if r.collision]
     assert detected and detected[0] - start <= lookahead + 0.005
     assert all(r.collision for r in results if start + lookahead + 0.005 < r.stamp
                < start + 0.2)
 
 
+# The brisk sinusoids' jerk (A ω³, up to 165 rad/s^3): the bound the config must declare.
+BRISK = JointStateConfig(max_jerk=170.0)
+
+
 def test_brisk_motion_raises_no_false_collision(paper_params):
-    # A smooth 2 Hz motion with q̈ up to ~9 rad/s² and no contact at all.
-    dynamics, pipeline = _setup(paper_params)
+    # A smooth 2 Hz motion with q̈ up to ~12 rad/s² and no contact at all.
+    dynamics, pipeline = _setup(paper_params, joint_state=BRISK)
     motion = _sinusoids(dynamics.n, seed=4, amplitude=(0.05, 0.06), omega=(12.0, 14.0))
     results = _run(pipeline, dynamics, motion, 1.0, 1.7)
     warm = [r for r in results if r.stamp > 1.1]  # leave out the start-up transient
@@ -446,7 +452,8 @@ def test_one_sample_spike_never_flags_whatever_its_phase(paper_params, joint_per
             return np.zeros(6)
         results = _run(pipeline, dynamics, _still(q), 1.0, 1.2, extra=spike,
                        joint_period=joint_period)
-        judged = [r for r in results if r.stamp > 1.06]
+        # (at 100 Hz the noise of the first eight joint states is measured by 1.08 s)
+        judged = [r for r in results if r.stamp > 1.09]
         assert all(r.fault is None for r in judged)
         assert any(abs(r.stamp - spike_at) < 1e-6 for r in judged)
         flagged = [r.stamp for r in judged if r.collision]
@@ -456,7 +463,7 @@ def test_one_sample_spike_never_flags_whatever_its_phase(paper_params, joint_per
 def test_starting_while_the_robot_moves_briskly_raises_no_false_collision(paper_params):
     # The detector starts (or restarts) while the robot is already moving: every sample it
     # judges (no fault) must be judged right; samples it cannot judge are faults.
-    dynamics, pipeline = _setup(paper_params)
+    dynamics, pipeline = _setup(paper_params, joint_state=BRISK)
     motion = _sinusoids(dynamics.n, seed=4, amplitude=(0.05, 0.06), omega=(12.0, 14.0))
     results = _run(pipeline, dynamics, motion, 1.0, 1.3)
     judged = [r for r in results if r.fault is None]

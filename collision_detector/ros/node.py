@@ -21,6 +21,7 @@ bytes serialized there (the rare outputs, contact point, marker and diagnostics,
 ordinary messages).
 """
 
+from collections import deque
 import math
 import signal
 import sys
@@ -127,6 +128,8 @@ class CollisionDetectorNode(Node):
         self.create_timer(self._settings.diagnostics_period, self._guarded_diagnostics)
 
         self._point_msg = PointStamped()  # reused: publish serializes at once
+        # Header of each judged sample until its settled compensated wrench is published.
+        self._headers: deque = deque(maxlen=2 * self._config.max_pending)
         self._marker = ContactMarker()
         self._diagnostics = Diagnostics()
         self._diagnostics.payload = payload_text(config.read_payload(current),
@@ -257,6 +260,8 @@ class CollisionDetectorNode(Node):
         else:
             problem = self.pipeline.add_joint_state(sec + nanosec * 1e-9, names, position,
                                                     velocity)
+            # Samples waiting for this joint state are published now, not at the next wrench.
+            self._publish_settled(self.pipeline.settle())
         self._diagnostics.joint_state(problem)
         if problem is not None:
             self.get_logger().warning(problem, throttle_duration_sec=LOG_THROTTLE)
@@ -274,8 +279,8 @@ class CollisionDetectorNode(Node):
         self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True
         if result.compensated is not None:
-            self._compensated_pub.publish(cdr.serialize_wrench_stamped(
-                sec, nanosec, frame, result.compensated.tolist()))
+            self._headers.append((stamp, sec, nanosec, frame))
+        self._publish_settled(result.settled)
         active = self.pipeline.collision
         if active != self._active:
             self._active = active
@@ -313,6 +318,17 @@ class CollisionDetectorNode(Node):
         self.get_logger().warning(fault, throttle_duration_sec=LOG_THROTTLE)
 
     # -- outputs ------------------------------------------------------------------------
+
+    def _publish_settled(self, settled):
+        """Publish settled compensated wrenches with their own samples' stamp and frame."""
+        headers = self._headers
+        for stamp, compensated in settled:
+            while headers and headers[0][0] < stamp:
+                headers.popleft()  # judged, never settled (e.g. a reset came between)
+            if headers and headers[0][0] == stamp:
+                _, sec, nanosec, frame = headers.popleft()
+                self._compensated_pub.publish(cdr.serialize_wrench_stamped(
+                    sec, nanosec, frame, compensated.tolist()))
 
     def _on_collision_edge(self, active: bool, stamp: float, sec: int, nanosec: int,
                            frame: str):
