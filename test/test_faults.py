@@ -499,7 +499,7 @@ CHANGEABLE = {
     'detection.release_time': (0.1, ['long', NAN, -0.1]),
     'joint_state_timeout': (0.08, [[0.08], NAN, 0.0, -0.05, math.inf]),
     'joint_state_max_jerk': (30.0, ['x', NAN, -1.0, 30]),
-    'joint_state_delay': (0.03, ['x', NAN, [0.03], 1.5, -1.5]),
+    'joint_state_delay': (-0.002, ['x', NAN, [0.03], 1.5, -1.5]),
     'tare.samples': (50, [50.0, '50', 0, -5]),
     'tare.timeout': (2.0, [2, NAN, 0.0, -1.0]),
     'payload.mass': (0.0, ['x', NAN, -1.0, 1]),  # 0: the static input stays valid
