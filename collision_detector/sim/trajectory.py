@@ -1,4 +1,6 @@
 """
+The cell's motions: the seed's cycle (also sped up) and a multi-sine identification motion.
+
 The seed's motion cycle: blended bang-bang moves out to a target pose and back, repeated.
 
 Each joint j moves from 0 to its target with a symmetric bang-bang acceleration profile of
@@ -13,10 +15,14 @@ quadratic and linear), so each is exactly the integral of the next.
 
 The cycle: all joints start together and move out (the move lasts max_j T_j + blend), hold
 ``hold`` seconds at the target, move back to 0 the same way, hold ``hold`` seconds at 0;
-repeated with period 2 (max_j T_j + blend + hold).
+repeated with period 2 (max_j T_j + blend + hold). :func:`faster_cycle` scales its
+accelerations (the blend kept: the jerk, 2 a_j / blend at the middle step, scales too).
+
+:class:`MultiSine` is the motion an identification run (or a busy cell) makes: three
+sinusoids per joint, seeded frequencies and phases, every joint always moving.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Tuple
 
 import numpy as np
@@ -160,3 +166,104 @@ class MotionCycle:
         within = float(np.mod(t, self.period))
         bounds = np.cumsum([self.move_duration, self.hold, self.move_duration])
         return PHASES[int(np.searchsorted(bounds, within, side='right'))]
+
+
+def faster_cycle(factor: float, cycle: MotionCycle = MotionCycle()) -> MotionCycle:
+    """
+    Return ``cycle`` with its accelerations times ``factor`` (targets, blend, hold kept).
+
+    The moves take 1 / sqrt(factor) as long; the peak jerk, 2 max_j a_j / blend, grows by
+    ``factor`` (the seed's: 17.5 rad/s^3; at 2x 34.9, at 3x 52.4).
+    """
+    return replace(cycle, accelerations=tuple(factor * a for a in cycle.accelerations))
+
+
+def peak_jerk(cycle: MotionCycle) -> float:
+    """Largest |d q̈ / dt| of a cycle, rad/s^3: the middle step of a move, 2 a / blend."""
+    return 2.0 * float(np.max(cycle.accelerations)) / cycle.blend
+
+
+@dataclass(frozen=True)
+class MultiSine:
+    """
+    Every joint a sum of three sinusoids: q_j = c_j + sum_k A_jk sin(2 pi f_jk t + phi_jk).
+
+    Attributes
+    ----------
+    centre : tuple of float
+        (n,) c_j, rad.
+    frequencies : tuple of tuple of float
+        (n, 3) f_jk, Hz.
+    speeds : tuple of tuple of float
+        (n, 3) velocity amplitudes 2 pi f_jk A_jk, rad/s (their sum bounds |q̇_j|).
+    phases : tuple of tuple of float
+        (n, 3) phi_jk, rad.
+    period : float
+        s; the length the cell's push layouts and runs take as one "cycle" (the motion
+        itself does not repeat).
+
+    """
+
+    centre: Tuple[float, ...]
+    frequencies: Tuple[Tuple[float, ...], ...]
+    speeds: Tuple[Tuple[float, ...], ...]
+    phases: Tuple[Tuple[float, ...], ...]
+    period: float = 10.0
+
+    @property
+    def n(self) -> int:
+        """Return the number of joints."""
+        return len(self.centre)
+
+    def state(self, t) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint positions, velocities and accelerations at time(s) t (as MotionCycle's)."""
+        scalar = np.ndim(t) == 0
+        t = np.atleast_1d(np.asarray(t, dtype=float))[:, None, None]
+        omega = 2.0 * np.pi * np.asarray(self.frequencies, dtype=float)
+        speed = np.asarray(self.speeds, dtype=float)
+        angle = omega * t + np.asarray(self.phases, dtype=float)
+        sine, cosine = np.sin(angle), np.cos(angle)
+        q = np.asarray(self.centre, dtype=float) + np.sum(speed / omega * sine, axis=2)
+        dq = np.sum(speed * cosine, axis=2)
+        ddq = -np.sum(speed * omega * sine, axis=2)
+        if scalar:
+            return q[0], dq[0], ddq[0]
+        return q, dq, ddq
+
+    def jerk_bound(self) -> float:
+        """Largest possible |d q̈ / dt| of any joint, sum_k A_jk (2 pi f_jk)^3, rad/s^3."""
+        omega = 2.0 * np.pi * np.asarray(self.frequencies, dtype=float)
+        return float(np.max(np.sum(np.asarray(self.speeds) * omega ** 2, axis=1)))
+
+    def phase(self, t: float) -> str:
+        """Name of the part of the motion t lies in: always moving."""
+        return PHASES[0]
+
+
+def multi_sine(centre, seed: int = 0, low: float = 0.1, high: float = 0.6,
+               max_speed: float = 1.2) -> MultiSine:
+    """
+    Draw a multi-sine motion: per joint three frequencies in [low, high] Hz, random phases.
+
+    Parameters
+    ----------
+    centre : sequence of float
+        (n,) the joints' mean positions, rad.
+    seed : int
+        Seed of the frequencies and phases.
+    low, high : float
+        Frequency band, Hz.
+    max_speed : float
+        Largest joint speed, rad/s: each sinusoid gets a third of it.
+
+    """
+    centre = tuple(float(c) for c in centre)
+    rng = np.random.default_rng([seed, 1201])
+    shape = (len(centre), 3)
+    return MultiSine(centre=centre, frequencies=_rows(rng.uniform(low, high, shape)),
+                     speeds=_rows(np.full(shape, max_speed / 3.0)),
+                     phases=_rows(rng.uniform(0.0, 2.0 * np.pi, shape)))
+
+
+def _rows(values: np.ndarray) -> Tuple[Tuple[float, ...], ...]:
+    return tuple(tuple(row) for row in values.tolist())
