@@ -48,9 +48,10 @@ class JointStateConfig:
         (positive: joint states stamped late, e.g. driver latency; negative: wrenches
         stamped late, e.g. the sensor's filter delay).
     settled_noise : float
-        rad/s^2; 1σ noise of the centred q̈ the look-ahead is chosen for: 0.005 keeps the
-        compensation noise of a UR5-class arm near a millinewton-metre class (its |B| is
-        about 1-3 N m per rad/s^2) while the look-ahead stays under 20 ms at 500 Hz.
+        rad/s^2; 1σ noise of the centred q̈ the look-ahead is chosen for: 0.003 keeps the
+        compensation noise of a UR5-class arm (|B| up to about 3 N m per rad/s^2, six
+        joints) near 0.01 N m RMS; with q̇ noise of 2e-4 rad/s the look-ahead is then 24 ms
+        at 500 Hz, 19 ms at 1 kHz.
     min_side_samples : int
         Velocity samples the centred window needs on each side of its stamp (2: a quadratic
         fit over five samples, the least that leaves its residual a measure of misfit).
@@ -66,7 +67,7 @@ class JointStateConfig:
     capacity: int = 256
     max_jerk: float = 20.0
     delay: float = 0.0
-    settled_noise: float = 0.005
+    settled_noise: float = 0.003
     min_side_samples: int = 2
     max_lookahead: float = 0.04
     max_causal_samples: int = 32
@@ -226,7 +227,7 @@ def derive_windows(period: float, noise: np.ndarray, config: JointStateConfig,
         offsets = period * np.arange(-half, half + 0.5)
         slope = fit_weights(offsets, 2)[1]
         if (sigma * float(np.linalg.norm(slope)) <= config.settled_noise
-                or (side + 1) * period > config.max_lookahead):
+                or (side + 1) * period > config.max_lookahead * (1.0 + 1e-9)):
             break
         side += 1
     return Windows(period=period, noise=np.asarray(noise, dtype=float),

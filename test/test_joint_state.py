@@ -191,7 +191,8 @@ def test_derived_windows_follow_the_rate_and_the_noise():
         # Its noise (least squares) is within the target, unless the limit stopped it.
         offsets = np.arange(-round(chosen.lookahead * rate), round(chosen.lookahead * rate) + 1)
         slope = fit_weights(offsets / rate, 2)[1]
-        assert 2e-4 * np.linalg.norm(slope) <= config.settled_noise
+        stopped = chosen.lookahead + 1.0 / rate > config.max_lookahead + 1e-9
+        assert 2e-4 * np.linalg.norm(slope) <= config.settled_noise or stopped
     # More noise: longer windows, a larger bound; more jerk: a shorter causal window.
     quiet = derive_windows(0.002, np.full(3, 2e-5), config)
     noisy = derive_windows(0.002, np.full(3, 2e-3), config)
