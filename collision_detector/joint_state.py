@@ -23,6 +23,7 @@ Past the newest joint state q̈ is held: its error grows by at most J × age.
 """
 
 from dataclasses import dataclass, replace
+import functools
 import math
 from typing import Dict, Optional, Sequence, Tuple
 
@@ -141,7 +142,9 @@ def fit_weights(offsets: np.ndarray, order: int) -> np.ndarray:
     """
     scale = max(float(np.max(np.abs(offsets))), 1e-12)
     vander = np.vander(offsets / scale, order + 1, increasing=True)
-    return np.linalg.pinv(vander) / scale ** np.arange(order + 1)[:, None]
+    # Normal equations on offsets scaled to [-1, 1]: well conditioned for these orders.
+    weights = np.linalg.solve(vander.T @ vander, vander.T)
+    return weights / scale ** np.arange(order + 1)[:, None]
 
 
 def _kernel_side(offsets: np.ndarray, weights: np.ndarray) -> float:
@@ -180,9 +183,23 @@ def jerk_gain(offsets: np.ndarray, weights: np.ndarray) -> float:
             + _kernel_side(-offsets[future], weights[future]))
 
 
-def _uniform_offsets(count: int, period: float, end: float) -> np.ndarray:
-    """Offsets of ``count`` samples ``period`` apart, the newest at ``end``, s."""
-    return end - period * np.arange(count)[::-1]
+@functools.lru_cache(maxsize=None)
+def _unit_causal(count: int, order: int, midpoint: bool) -> Tuple[float, float]:
+    """
+    ∫|K| and ‖w‖ of the causal slope over ``count`` samples one unit of time apart.
+
+    Both scale with the period h: ∫|K| as h, ‖w‖ as 1 / h.
+    """
+    offsets = -np.arange(count, dtype=float)[::-1] - (0.5 if midpoint else 0.0)
+    slope = fit_weights(offsets, order)[1]
+    return jerk_gain(offsets, slope), float(np.linalg.norm(slope))
+
+
+@functools.lru_cache(maxsize=None)
+def _unit_centred(side: int, midpoint: bool) -> float:
+    """‖w‖ of the centred quadratic fit's slope with ``side`` samples a side, unit period."""
+    half = side - 0.5 if midpoint else float(side)
+    return float(np.linalg.norm(fit_weights(np.arange(-half, half + 0.5), 2)[1]))
 
 
 def derive_windows(period: float, noise: np.ndarray, config: JointStateConfig,
@@ -211,24 +228,24 @@ def derive_windows(period: float, noise: np.ndarray, config: JointStateConfig,
 
     """
     sigma = float(np.max(noise)) if len(noise) else 0.0
-    end = -0.5 * period if midpoint_velocities else 0.0
     best = (math.inf, 3, 1)
     for order in (1, 2):
+        rising = 0
+        previous = math.inf
         for count in range(order + 2, max(config.max_causal_samples, order + 2) + 1):
-            offsets = _uniform_offsets(count, period, end)
-            slope = fit_weights(offsets, order)[1]
-            bound = (config.max_jerk * jerk_gain(offsets, slope)
-                     + 3.0 * sigma * float(np.linalg.norm(slope)))
+            gain, norm = _unit_causal(count, order, midpoint_velocities)
+            bound = config.max_jerk * gain * period + 3.0 * sigma * norm / period
             if bound < best[0]:
                 best = (bound, count, order)
+            # The jerk part grows with the window, the noise part falls: past the least
+            # bound it only rises (three rises in a row end the search).
+            rising = rising + 1 if bound > previous else 0
+            previous = bound
+            if rising == 3:
+                break
     side = config.min_side_samples
-    while True:
-        half = side - 0.5 if midpoint_velocities else side
-        offsets = period * np.arange(-half, half + 0.5)
-        slope = fit_weights(offsets, 2)[1]
-        if (sigma * float(np.linalg.norm(slope)) <= config.settled_noise
-                or (side + 1) * period > config.max_lookahead * (1.0 + 1e-9)):
-            break
+    while (sigma * _unit_centred(side, midpoint_velocities) / period > config.settled_noise
+           and (side + 1) * period <= config.max_lookahead * (1.0 + 1e-9)):
         side += 1
     return Windows(period=period, noise=np.asarray(noise, dtype=float),
                    causal_samples=best[1], causal_order=best[2], causal_bound=best[0],

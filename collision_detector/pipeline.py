@@ -19,6 +19,7 @@ Everything here is plain numpy and Pinocchio, so the same object replays recorde
 offline (tests, benchmarks) as fast as the machine allows.
 """
 
+from collections import deque
 from dataclasses import dataclass, field
 import math
 from typing import Optional, Sequence, Tuple
@@ -154,6 +155,8 @@ class Pipeline:
         self._last_stamp = -math.inf
         self._jumped_back = 0  # consecutive wrench samples stamped far before the last
         self._tare_since = -math.inf  # s; a tare takes the samples stamped after this
+        # Samples settled by joint states alone while a tare runs, for the next wrench's turn.
+        self._settled_for_tare: deque = deque(maxlen=config.max_pending)
         self._thresholds = config.detection.thresholds
 
     def reconfigure(self, config: PipelineConfig, bias_changed: bool = False):
@@ -195,6 +198,7 @@ class Pipeline:
         self.predictor.reset()
         self.detector.reset()
         self.settled.reset()
+        self._settled_for_tare.clear()
         self._last_stamp = -math.inf
         self._jumped_back = 0
 
@@ -241,8 +245,12 @@ class Pipeline:
             As :attr:`SampleResult.settled`: the settled compensated wrenches made now.
 
         """
-        return self.settled.run(self.bias, self._thresholds,
-                                self.config.detection.release_ratio)
+        settled = self.settled.run(self.bias, self._thresholds,
+                                   self.config.detection.release_ratio)
+        if self.tare.running:
+            # The tare takes them at the next wrench sample, which reports its outcome.
+            self._settled_for_tare.extend(settled)
+        return settled
 
     def start_tare(self) -> Optional[str]:
         """
@@ -315,7 +323,8 @@ class Pipeline:
             self.settled.end_contact()
         tare = None
         if self.tare.running:
-            tare = self._tare_step(settled, active)
+            tare = self._tare_step(tuple(self._settled_for_tare) + settled, active)
+        self._settled_for_tare.clear()
         return SampleResult(stamp=stamp, collision=active, compensated=compensated,
                             thresholds=thresholds,
                             contact=self.settled.contact() if active else None,
