@@ -58,34 +58,3 @@ def test_take_returns_queued_raw_messages_in_order_then_none():
             node.destroy_subscription(subscription)
         finally:
             node.destroy_node()
-
-
-def test_input_wait_wakes_for_a_message_on_either_subscription_only():
-    with rh.ros_context(DOMAIN) as context:
-        node = Node('input_wait', context=context)
-        try:
-            qos = QoSProfile(depth=10)
-            subscriptions = [node.create_subscription(WrenchStamped, topic, lambda _: None,
-                                                      qos, raw=True) for topic in ('a', 'b')]
-            publishers = [node.create_publisher(WrenchStamped, topic, qos)
-                          for topic in ('a', 'b', 'c')]
-            assert rh.wait_for(lambda: all(p.get_subscription_count() == 1
-                                           for p in publishers[:2]), 5.0)
-            inputs = rclpy_private.InputWait(node, subscriptions)
-            try:
-                assert not inputs.wait(0.05)
-                publishers[2].publish(WrenchStamped())  # a topic it does not wait for
-                assert not inputs.wait(0.05)
-                for publisher, subscription in zip(publishers, subscriptions):
-                    msg = WrenchStamped()
-                    msg.wrench.torque.z = 7.0
-                    publisher.publish(msg)
-                    assert inputs.wait(5.0)
-                    taken = rclpy_private.take(subscription)
-                    assert deserialize_message(taken, WrenchStamped).wrench.torque.z == 7.0
-                    assert rclpy_private.take(subscription) is None
-                    assert not inputs.wait(0.0)
-            finally:
-                inputs.close()
-        finally:
-            node.destroy_node()

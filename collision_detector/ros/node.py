@@ -51,7 +51,7 @@ from .guard import ErrorGuard
 from .marker import ContactMarker
 from .overload import Budget, Lag
 from .qos import COLLISION_OVERRIDES, COLLISION_QOS, EVENT_QOS, SENSOR_QOS
-from .rclpy_private import InputWait, take, take_with_arrival
+from .rclpy_private import take, take_with_arrival
 from .robot_description import wait_for_robot_description
 from .tare_service import TareService
 from .. import config
@@ -62,10 +62,6 @@ from ..pipeline import Pipeline
 LOG_THROTTLE = 5.0
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
-# s between the executor's turns in main(): services, parameter changes and timers wait at
-# most this long, and the executor's cost per wake-up is paid 100 times a second, not once
-# per sensor message.
-SERVICE_PERIOD = 0.01
 
 
 class CollisionDetectorNode(Node):
@@ -182,16 +178,6 @@ class CollisionDetectorNode(Node):
         # Joint states that arrived meanwhile come first: the wrench is judged with them.
         self._drain_joint_states()
         self._guarded_wrench(msg)
-        self._drain()
-
-    @property
-    def inputs(self):
-        """Return the sensor subscriptions (wrench, joint states) for the input wait."""
-        return (self._wrench_sub, self._joint_sub)
-
-    def serve_inputs(self):
-        """Handle the queued sensor messages, joint states first (:func:`main` calls it)."""
-        self._budget.start()
         self._drain()
 
     def _drain(self):
@@ -403,23 +389,12 @@ def main(args=None) -> int:
         return 1
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    inputs = InputWait(node, node.inputs)
     try:
-        # The sensor streams are waited for alone; the executor (timers, services,
-        # parameters) gets a turn every SERVICE_PERIOD, which serves a sensor message it
-        # finds ready too.
-        next_turn = 0.0
         while not stop.is_set() and node.fatal is None:
-            now = time.monotonic()
-            if now >= next_turn:
-                executor.spin_once(timeout_sec=0.0)
-                next_turn = now + SERVICE_PERIOD
-            if inputs.wait(next_turn - now):
-                node.serve_inputs()
+            executor.spin_once(timeout_sec=0.1)
     except ExternalShutdownException:
         pass
     finally:
-        inputs.close()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
