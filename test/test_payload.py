@@ -35,7 +35,7 @@ def _robot(name):
 
 def _cycle(n):
     targets = tuple(0.6 * (-1) ** i for i in range(n))
-    return MotionCycle(targets=targets, accelerations=(0.5,) * n, blend=0.2, hold=0.3)
+    return MotionCycle(targets=targets, accelerations=(0.3,) * n, blend=0.3, hold=0.3)
 
 
 def _run(dynamics, cell, switch=None, tell=True, t_end=2.5):
