@@ -290,7 +290,15 @@ def test_cell_node_publishes_both_streams(monkeypatch):
 
     joints, wrenches = received['joint_states'], received['wrench']
     assert len(joints) >= 1000
-    assert len(wrenches) / len(joints) == pytest.approx(2.0, rel=0.3)
+
+    def period(messages):
+        stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                           for m in messages])
+        return float(np.median(np.diff(stamps)))
+
+    # The cell's rates, from the stamps (a busy machine may drop some of either stream).
+    assert period(wrenches) == pytest.approx(0.001, rel=1e-3)
+    assert period(joints) == pytest.approx(0.002, rel=1e-3)
     assert wrenches[-1].header.frame_id == 'ft_sensor'
     assert joints[-1].name == ['joint1', 'joint2', 'joint3'] and len(joints[-1].velocity) == 3
     assert len(received['truth']) > 0
