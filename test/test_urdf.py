@@ -203,21 +203,25 @@ MIMIC_URDF = '\n'.join([
     '</robot>'])
 
 
-def test_continuous_prismatic_and_mimic_joints_match_pinocchios_mimic_model():
+@pytest.mark.parametrize('followed', [None, ['j1', 'j4']])
+def test_continuous_prismatic_and_mimic_joints_match_pinocchios_mimic_model(followed):
     robot = config.read_robot_model({'model.source': 'urdf', 'model.sensor_link': 'ft_sensor',
-                                     'model.urdf_file': ''}, robot_description=MIMIC_URDF)
-    assert robot.joint_names == ('j1', 'j2', 'j4')  # depth-first, the mimic left out
+                                     'model.urdf_file': '', 'joint_names': followed},
+                                    robot_description=MIMIC_URDF)
+    # Default: depth-first, the mimic left out. Else j2 is held at 0, its mimic j3 at 0.1.
+    assert robot.joint_names == tuple(followed or ('j1', 'j2', 'j4'))
+    n = robot.n
     dynamics = RobotDynamics(robot)
     model, data = _reference_model(MIMIC_URDF)
     rng = np.random.default_rng(8)
-    for q, dq, ddq in rng.uniform(-2.0, 2.0, (20, 3, 3)):
+    for q, dq, ddq in rng.uniform(-2.0, 2.0, (20, 3, n)):
         expected = _reference_wrench(model, data, dict(zip(robot.joint_names, q)),
                                      dict(zip(robot.joint_names, dq)),
                                      dict(zip(robot.joint_names, ddq)))
         np.testing.assert_allclose(dynamics.sensor_wrench(q, dq, ddq), expected,
                                    rtol=0, atol=1e-9)
         # B is the load's derivative in q̈ (the mimic joint's q̈ follows its leader's).
-        step = np.zeros(3)
+        step = np.zeros(n)
         step[1] = 1.0
         np.testing.assert_allclose(
             dynamics.sensor_wrench(q, dq, ddq + step) - dynamics.sensor_wrench(q, dq, ddq),

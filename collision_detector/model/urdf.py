@@ -10,13 +10,15 @@ base part. The universe frame is the sensor link's frame.
 Joints: revolute, continuous (rebuilt as revolute joints: the dynamics do not care that it
 has no limits, and q stays one angle) and prismatic; fixed ones are merged. A mimic joint
 follows its leader (multiplier q + offset); a movable joint the detector does not follow is
-held at zero, its links' mass still loading the sensor.
+held at zero (a mimic of it at its offset): it is locked there, its links merged into their
+parent like a fixed joint's, their mass still loading the sensor.
 
 Collision geometry gives the links' radii for the localizer: cylinders, spheres, capsules
 and boxes (half the box's middle side); meshes are ignored (their links keep radius 0, the
 point nearest the skeleton, unless ``skeleton.radius`` is given).
 """
 
+import math
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import warnings
 import xml.etree.ElementTree as ElementTree
@@ -117,6 +119,30 @@ def _bounded(model: pin.Model, tree: _Tree) -> pin.Model:
         bounded.addJoint(model.parents[j], joint, model.jointPlacements[j], model.names[j])
         bounded.inertias[j] = model.inertias[j]
     return bounded
+
+
+def _held_fixed(model: pin.Model, mimics: Mapping[str, Optional[Tuple[str, float, float]]],
+                followed: Sequence[str]) -> pin.Model:
+    """
+    Lock the joints no followed joint drives: held at zero (a mimic of one at its offset).
+
+    Their links then move rigidly with their parent, as Pinocchio merges a fixed joint: the
+    same load at a smaller model.
+    """
+    locked, q = [], pin.neutral(model)
+    for j in range(1, model.njoints):
+        leader, _, offset = mimics[model.names[j]] or (model.names[j], 1.0, 0.0)
+        if leader not in followed:
+            locked.append(j)
+            start = model.idx_qs[j]
+            if model.nqs[j] == 2:  # continuous: (cos, sin)
+                q[start:start + 2] = math.cos(offset), math.sin(offset)
+            else:
+                q[start] = offset
+    if not locked:
+        return model
+    reduced = pin.buildReducedModel(model, locked, q)
+    return reduced
 
 
 def _mimic(tree: _Tree, name: str, source: str, movable: Sequence[str]
@@ -359,10 +385,11 @@ def robot_model_from_urdf(xml: str, sensor_link: str, joint_names: Optional[Sequ
         raise ParameterError(source, 'cannot be built by Pinocchio: '
                              + ' '.join(str(error).split())) from None
     root_M_sensor = full.frames[full.getFrameId(sensor_link)].placement
-    model = _bounded(built, tree)
+    reduced = _held_fixed(built, mimics, joint_names)
+    model = _bounded(reduced, tree)
     model.gravity = pin.Motion(root_M_sensor.rotation.T @ np.asarray(gravity, dtype=float),
                                np.zeros(3))
-    frames = _frames(built)
+    frames = _frames(reduced)
     n = len(joint_names)
     link_joints = tuple(model.getJointId(name) for name in joint_names)
     identity = tuple(pin.SE3.Identity() for _ in range(n))
