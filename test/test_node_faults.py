@@ -25,6 +25,7 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
@@ -184,22 +185,33 @@ def _env():
     return env
 
 
-def test_a_recurring_error_makes_the_process_exit_non_zero(tmp_path):
-    env = _env()
-    code = ('import sys\n'
+def _patched_detector(process_body, namespace, log, *ros_args):
+    """
+    Start the detector's ``main`` in a process whose ``Pipeline.process`` is replaced.
+
+    ``process_body`` is the body (Python source, 4-space indented) of
+    ``process(self, *args, **kwargs)``; ``judge`` is the original method.
+    """
+    code = ('import os, sys, time\n'
             'import numpy\n'
             'from collision_detector import pipeline\n'
-            'def broken(self, *args, **kwargs):\n'
-            "    raise numpy.linalg.LinAlgError('Singular matrix')\n"
-            'pipeline.Pipeline.process = broken\n'
+            'judge = pipeline.Pipeline.process\n'
+            'def process(self, *args, **kwargs):\n'
+            + process_body +
+            'pipeline.Pipeline.process = process\n'
             'from collision_detector.ros import node\n'
             'sys.exit(node.main(sys.argv))\n')
+    return subprocess.Popen(
+        [sys.executable, '-c', code, '--ros-args', '-r', f'__ns:={namespace}', *ros_args,
+         '--params-file', str(tn.PAPER_ROBOT)], env=_env(), stdout=log,
+        stderr=subprocess.STDOUT)
+
+
+def test_a_recurring_error_makes_the_process_exit_non_zero(tmp_path):
     log_path = tmp_path / 'detector.log'
     with open(log_path, 'w') as log, rh.ros_context(DOMAIN) as context:
-        process = subprocess.Popen(
-            [sys.executable, '-c', code, '--ros-args', '-r', '__ns:=/exit_test',
-             '--params-file', str(tn.PAPER_ROBOT)], env=env, stdout=log,
-            stderr=subprocess.STDOUT)
+        process = _patched_detector(
+            "    raise numpy.linalg.LinAlgError('Singular matrix')\n", '/exit_test', log)
         node = rclpy.create_node('feeder', namespace='/exit_test', context=context)
         flags = []
         node.create_subscription(Bool, 'collision_detector/collision',
@@ -441,3 +453,77 @@ def test_saturation_flag_edge_log_count_and_marker_agree(make_cell):
     status, values = cell.diagnostic_after(len(cell.diagnostics))
     assert values['collision count'] == '1'
     assert any(marker.action == marker.DELETE for marker in cell.markers)
+
+
+def _stale(loads):
+    values = {entry.key: entry.value for entry in loads[-1].values} if loads else {}
+    return int(values.get('stale samples (flagged unsafe unjudged)', 0))
+
+
+def test_a_stall_s_backlog_is_flagged_unsafe_then_the_node_catches_up(tmp_path):
+    # The detector (a process of its own) stalls for 0.8 s in one judgement, when told to,
+    # while the sensor keeps streaming at 1 kHz: 800 wrenches and 400 joint states queue up
+    # behind it and come as one burst.
+    trigger = tmp_path / 'stall'
+    log_path = tmp_path / 'detector.log'
+    with open(log_path, 'w') as log, rh.ros_context(DOMAIN) as context:
+        process = _patched_detector(
+            f'    if os.path.exists({str(trigger)!r}):\n'
+            f'        os.remove({str(trigger)!r})\n'
+            '        time.sleep(0.8)\n'
+            '    return judge(self, *args, **kwargs)\n', '/stalled', log,
+            '-p', 'diagnostics.period:=0.2')
+        node = rclpy.create_node('sensor', namespace='/stalled', context=context)
+        flags, loads = [], []
+        reliable = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(Bool, 'collision_detector/collision',
+                                 lambda msg: flags.append(msg.data), reliable)
+        node.create_subscription(
+            DiagnosticArray, '/diagnostics',
+            lambda msg: loads.extend(s for s in msg.status if s.name.endswith(': load')), 100)
+        wrenches = node.create_publisher(WrenchStamped, 'wrench', 100)
+        joints = node.create_publisher(JointState, 'joint_states', 100)
+        spinner = rh.Spinner(context, [node])
+        clock = {'sent': 0, 'start': time.monotonic()}
+
+        def feed(seconds, until=None):
+            """Stream in real time (stamps from the wall clock) for ``seconds``."""
+            ends = time.monotonic() + seconds
+            while time.monotonic() < ends and not (until and until()):
+                stamp = T0 + round((time.monotonic() - clock['start']) / DT) * DT
+                if stamp <= clock.get('last', 0.0):
+                    time.sleep(0.0002)
+                    continue
+                clock['last'] = stamp
+                if clock['sent'] % 2 == 0:
+                    joints.publish(rh.joint_state_msg(stamp + tn.JOINT_LEAD, NAMES, ZERO3))
+                wrenches.publish(rh.wrench_msg(stamp, tn.static_load_at_zero()))
+                clock['sent'] += 1
+
+        try:
+            assert rh.wait_for(lambda: wrenches.get_subscription_count() > 0
+                               and node.count_publishers('collision_detector/collision'), 30.0)
+            # Until the node keeps up: clear flags for a whole second.
+            feed(60.0, until=lambda: len(flags) > 1000 and not any(flags[-1000:]))
+            assert not any(flags[-1000:]), 'the node never kept up:\n' + log_path.read_text()
+            feed(0.5)
+            before, stale_before = len(flags), _stale(loads)
+            trigger.touch()
+            feed(2.5)
+            assert not trigger.exists(), 'the node never stalled'
+            rh.wait_for(lambda: len(flags) >= clock['sent'], 5.0)
+            time.sleep(0.5)
+        finally:
+            if process.poll() is None:
+                process.kill()
+            process.wait()
+            spinner.shutdown()
+    after = flags[before:]
+    values = {entry.key: entry.value for entry in loads[-1].values}
+    stale = _stale(loads) - stale_before
+    # The front of the backlog waited more than 500 ms: flagged unsafe unjudged (how many
+    # depends on how fast this machine lets the node catch up; at least those queued in
+    # the last 300 ms of the stall).
+    assert stale > 100, values
+    assert sum(after) >= stale, f'{sum(after)} true flags, {stale} stale'
+    assert int(values['late samples']) >= stale

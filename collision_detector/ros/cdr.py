@@ -113,6 +113,20 @@ def _header(data: bytes, order: str) -> Tuple[int, int, str, int]:
     return sec, nanosec, frame_id, _STAMP_AND_LENGTH + length
 
 
+def parse_stamp(data: bytes) -> float:
+    """
+    Return the header stamp (s) of a serialized stamped message (one that opens with a Header).
+
+    Raises
+    ------
+    ValueError
+        The bytes are truncated or malformed.
+
+    """
+    sec, nanosec, _, _ = _header(data, _order(data))
+    return sec + nanosec * 1e-9
+
+
 def parse_wrench_stamped(data: bytes) -> Tuple[int, int, str, Wrench]:
     """
     Parse a serialized geometry_msgs/WrenchStamped.

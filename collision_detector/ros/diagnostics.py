@@ -40,6 +40,8 @@ class Load:
         Wake-ups, since the start, that ended on the work budget with input still queued.
     late : int
         Samples, since the start, judged later than the node's lag bound.
+    stale : int
+        Samples, since the start, that waited so long they were flagged unsafe unjudged.
     worst_lag : float
         s, the largest lag behind the input in the period.
     late_after : float
@@ -49,6 +51,7 @@ class Load:
 
     cut_short: int = 0
     late: int = 0
+    stale: int = 0
     worst_lag: float = 0.0
     late_after: float = float('inf')
 
@@ -183,6 +186,7 @@ class Diagnostics:
         status.values = [KeyValue(key=key, value=value) for key, value in (
             ('worst lag behind the input (s)', f'{load.worst_lag:.3f}'),
             ('late samples', str(load.late)),
+            ('stale samples (flagged unsafe unjudged)', str(load.stale)),
             ('wake-ups cut short (input left queued)', str(load.cut_short)),
             ('wake-ups cut short in the period', str(cut_short)),
             ('dropped samples (stamp gaps)', str(self.dropped)),

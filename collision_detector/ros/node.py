@@ -60,6 +60,9 @@ from ..model.validation import load_params_file, ParameterError, PhysicsWarning
 from ..pipeline import Pipeline
 
 LOG_THROTTLE = 5.0
+# s; joint states are taken up to this far past the wrench being judged: enough for the
+# settled look-ahead and any clock offset between the streams, well within the buffers.
+JOINTS_AHEAD = 0.1
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
 
@@ -104,6 +107,7 @@ class CollisionDetectorNode(Node):
         self._budget = Budget()
         self._lag = Lag()
         self._published = False  # the current wrench sample's flag is out
+        self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -170,13 +174,16 @@ class CollisionDetectorNode(Node):
 
     def _on_joint_state(self, msg: bytes):
         self._budget.start()
+        held, self._held_joint_state = self._held_joint_state, None
+        if held is not None:  # older than this one
+            self._guarded_joint_state(held[1])
         self._guarded_joint_state(msg)
         self._drain()
 
     def _on_wrench(self, msg: bytes):
         self._budget.start()
         # Joint states that arrived meanwhile come first: the wrench is judged with them.
-        self._drain_joint_states()
+        self._joint_states_for(msg)
         self._guarded_wrench(msg)
         self._drain()
 
@@ -190,20 +197,49 @@ class CollisionDetectorNode(Node):
         executor served the timers and services that are ready.
         """
         while self._budget.left():
-            self._drain_joint_states()
             taken = take_with_arrival(self._wrench_sub)
             if taken is None:
+                self._drain_joint_states()
                 return
-            self._guarded_wrench(taken[0])
-            self._judged(taken[1])
+            self._joint_states_for(taken[0])
+            waited = self._waited(taken[1])
+            if waited > self._lag.stale_after:
+                self._stale_wrench(taken[0], waited)
+            else:
+                self._guarded_wrench(taken[0])
         self._budget.exhausted()
 
-    def _drain_joint_states(self):
+    def _drain_joint_states(self, until: float = math.inf):
+        """
+        Handle the queued joint states stamped up to ``until`` (s), within the budget.
+
+        The first one past it is held for a later wrench: after a backlog (a stall, a
+        burst) the joint states then stay in step with the wrenches being judged instead
+        of running ahead of them by the whole backlog, out of the buffers' reach.
+        """
         while self._budget.left():
-            msg = take(self._joint_sub)
-            if msg is None:
+            held = self._held_joint_state
+            if held is None:
+                msg = take(self._joint_sub)
+                if msg is None:
+                    return
+                try:
+                    held = (cdr.parse_stamp(msg), msg)
+                except ValueError:
+                    held = (-math.inf, msg)  # malformed: handled (and reported) at once
+            if held[0] > until:
+                self._held_joint_state = held
                 return
-            self._guarded_joint_state(msg)
+            self._held_joint_state = None
+            self._guarded_joint_state(held[1])
+
+    def _joint_states_for(self, wrench: bytes):
+        """Handle the queued joint states a wrench sample needs (up to JOINTS_AHEAD past it)."""
+        try:
+            stamp = cdr.parse_stamp(wrench)
+        except ValueError:
+            stamp = math.inf  # malformed: its judgement needs no joint state
+        self._drain_joint_states(stamp + JOINTS_AHEAD)
 
     # -- the error boundary -------------------------------------------------------------
 
@@ -280,13 +316,28 @@ class CollisionDetectorNode(Node):
             self.get_logger().warning(f'wrench sample at {stamp:.6f} s: {result.fault}',
                                       throttle_duration_sec=LOG_THROTTLE)
 
-    def _judged(self, arrival: float):
-        """Measure how long a sample that arrived at ``arrival`` (s) waited for judgement."""
+    def _stale_wrench(self, data: bytes, waited: float):
+        """Flag a sample that waited ``waited`` s unsafe without judging it (catch up)."""
+        self._collision_pub.publish(cdr.BOOL_TRUE)
+        try:
+            sec, nanosec, frame_id, _ = cdr.parse_wrench_stamped(data)
+        except ValueError:
+            stamp, frame_id = None, ''
+        else:
+            stamp = sec + nanosec * 1e-9
+        self._diagnostics.wrench(stamp, frame_id, f'stale: waited {waited * 1e3:.0f} ms, '
+                                                  'flagged unsafe unjudged')
+
+    def _waited(self, arrival: float) -> float:
+        """Return how long (s) a sample that arrived at ``arrival`` (s) waited; log if late."""
         lag = self._lag.sample(arrival, time.time())
         if lag > self._lag.late_after:
+            stale = lag > self._lag.stale_after
             self.get_logger().warning(
                 f'falling behind the input: a wrench sample waited {lag * 1e3:.0f} ms for its '
-                'judgement', throttle_duration_sec=LOG_THROTTLE)
+                'judgement' + (' (stale: flagged unsafe unjudged)' if stale else ''),
+                throttle_duration_sec=LOG_THROTTLE)
+        return lag
 
     def _handle_malformed_wrench(self, error: ValueError):
         """
@@ -338,7 +389,7 @@ class CollisionDetectorNode(Node):
 
     def _publish_diagnostics(self):
         lag = self._lag
-        load = Load(cut_short=self._budget.cut_short, late=lag.late,
+        load = Load(cut_short=self._budget.cut_short, late=lag.late, stale=lag.stale,
                     worst_lag=lag.take_worst(), late_after=lag.late_after)
         array = self._diagnostics.report(self._active, self.pipeline.bias,
                                          self._config.sensor_frame_id, load)

@@ -9,7 +9,10 @@ taken at the next wake-up, after the executor has served everything else that is
 
 :class:`Lag` measures how far behind the node is: from a message's arrival (the time the
 middleware received it, on the system clock) to its judgement. That is the node's own
-backlog, whatever clock the stamps come from and however the input is paced.
+backlog, whatever clock the stamps come from and however the input is paced. A sample that
+waited longer than :attr:`Lag.stale_after` is stale: the node flags it unsafe unjudged, which
+costs next to nothing, and so catches up with its input instead of judging ever older
+samples (whose verdict would come too late to stop anything).
 """
 
 import time
@@ -60,12 +63,18 @@ class Lag:
         s; a sample judged this long after its arrival is late: the node is falling behind
         (50 ms: past any jitter of a scheduler or a garbage collection, short against a
         stop's reaction budget).
+    stale_after : float
+        s; a sample that waited this long is not judged but flagged unsafe (half a second:
+        a verdict that late is no use to a stop, and half the input queue at 1 kHz, so a
+        node slower than its input catches up before the queue overflows).
 
     """
 
-    def __init__(self, late_after: float = 0.05):
+    def __init__(self, late_after: float = 0.05, stale_after: float = 0.5):
         self.late_after = late_after
+        self.stale_after = stale_after
         self.late = 0  # samples judged late since the start
+        self.stale = 0  # samples flagged unsafe unjudged since the start
         self.worst = 0.0  # s, the largest lag since the last :meth:`take_worst`
 
     def sample(self, arrival: float, now: float) -> float:
@@ -81,6 +90,8 @@ class Lag:
         lag = now - arrival
         if lag > self.late_after:
             self.late += 1
+            if lag > self.stale_after:
+                self.stale += 1
         if lag > self.worst:
             self.worst = lag
         return lag

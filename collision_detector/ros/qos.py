@@ -39,7 +39,9 @@ SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-COLLISION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+# As deep as the input: the flags of a backlog's burst must not overrun the writer's history
+# before a reliable reader acknowledged them.
+COLLISION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE,
                            deadline=COLLISION_DEADLINE,
