@@ -185,3 +185,26 @@ def _flatten(tree: Mapping[str, Any], prefix: str = '') -> dict:
         else:
             flat[f'{prefix}{key}'] = value
     return flat
+
+
+def dump_params_file(flat: Mapping[str, Any], comment: str = '') -> str:
+    """
+    Write flat parameters as a ROS 2 params file (``/**: ros__parameters:``), text.
+
+    The inverse of :func:`load_params_file`; ``comment`` (lines) goes on top as ``#`` lines.
+    """
+    import yaml
+
+    tree: dict = {}
+    for name, value in flat.items():
+        node = tree
+        *parents, leaf = name.split('.')
+        for key in parents:
+            node = node.setdefault(key, {})
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        node[leaf] = value
+    header = ''.join(f'# {line}'.rstrip() + '\n' for line in comment.splitlines())
+    body = yaml.safe_dump({'/**': {'ros__parameters': tree}}, sort_keys=False,
+                          default_flow_style=None, width=95)
+    return header + body

@@ -1,7 +1,9 @@
 """
 A simulated robot cell: joint states and base-sensor wrenches, with pushes, noise and truth.
 
-The robot runs a :class:`~collision_detector.sim.trajectory.MotionCycle`. Joint states are
+The robot runs a :class:`~collision_detector.sim.trajectory.MotionCycle` (the seed's motion)
+or any other motion with ``n`` and ``state(t)``, such as an
+:class:`~collision_detector.excitation.ExcitationTrajectory` (identification). Joint states are
 sampled at ``joint_state_rate`` (500 Hz) at stamps k / rate; wrenches at ``wrench_rate``
 (1 kHz) on an unrelated clock: stamps ``wrench_phase`` + k / (rate (1 + rate_error)), so no
 wrench shares a stamp with a joint state. Stamps are the true sample times, s since the
@@ -71,6 +73,9 @@ class CellConfig:
         Whether joint states carry velocities (else positions only).
     seed : int
         Seed of the noise (non-negative).
+    bias : tuple of float
+        (6,) the sensor's own offset [N, N m] added to every reading (the identification's
+        unknown; the detector's ``sensor.bias``).
 
     """
 
@@ -84,6 +89,7 @@ class CellConfig:
     velocity_noise: float = 2e-4
     velocities: bool = True
     seed: int = 0
+    bias: Tuple[float, ...] = (0.0,) * 6
 
 
 @dataclass(frozen=True)
@@ -274,8 +280,8 @@ class SimulatedCell:
     ----------
     dynamics : RobotDynamics
         The robot (its own load on the sensor and its link frames).
-    cycle : MotionCycle
-        The motion, one target per joint.
+    cycle : MotionCycle or ExcitationTrajectory
+        The motion (anything with ``n`` and ``state(t)``).
     pushes : sequence of Push
         External pushes, in time order, not overlapping.
     config : CellConfig
@@ -376,7 +382,8 @@ class SimulatedCell:
         wrenches[contact, :3] += force[contact]
         wrenches[contact, 3:] += np.cross(point[contact], force[contact])
         sigma = np.repeat([config.force_noise, config.moment_noise], 3)
-        wrenches = wrenches + rng.normal(0.0, 1.0, wrenches.shape) * sigma
+        wrenches = wrenches + rng.normal(0.0, 1.0, wrenches.shape) * sigma \
+            + np.asarray(config.bias, dtype=float)
 
         return Samples(joint_stamps=joint_stamps, joint_positions=q_joint,
                        joint_velocities=dq_joint if config.velocities else None,
