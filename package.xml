@@ -27,6 +27,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <!-- The offline tools read bags with rosbags, for which rosdep has no key:
+       pip install rosbags==0.11.9 (scripts/requirements.txt). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

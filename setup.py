@@ -16,7 +16,7 @@ setup(
         (os.path.join('share', package_name, 'config'),
          glob('config/*.yaml') + glob('config/*.urdf')),
     ],
-    install_requires=['setuptools'],
+    install_requires=['setuptools', 'rosbags', 'scipy'],
     zip_safe=True,
     maintainer='collision_detector maintainers',
     maintainer_email='maintainers@users.noreply.example.com',
@@ -34,6 +34,7 @@ setup(
             'collision_detector_node = collision_detector.ros.node:main',
             'simulated_cell = collision_detector.sim.cell_node:main',
             'demo = collision_detector.sim.demo:main',
+            'identify = collision_detector.tools.identify:main',
         ],
     },
 )

@@ -97,12 +97,12 @@ class Recording:
 
     @property
     def wrenches(self) -> Tuple[WrenchSample, ...]:
-        """The wrench messages, bag order."""
+        """Return the wrench messages, bag order."""
         return tuple(m for m in self.messages if isinstance(m, WrenchSample))
 
     @property
     def joint_states(self) -> Tuple[JointStateSample, ...]:
-        """The joint-state messages, bag order."""
+        """Return the joint-state messages, bag order."""
         return tuple(m for m in self.messages if isinstance(m, JointStateSample))
 
     def wrench_arrays(self) -> Tuple[np.ndarray, np.ndarray]:
@@ -261,6 +261,8 @@ def write_bag(path, events: Iterable[tuple], storage: str = 'mcap',
         ``'mcap'`` or ``'sqlite3'``.
     frame_id : str
         The wrenches' header frame.
+    wrench_topic, joint_states_topic : str
+        Topic names.
     time_offset : float
         Added to every stamp, s (a real clock's epoch).
 

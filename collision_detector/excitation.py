@@ -60,7 +60,7 @@ class ExcitationTrajectory:
         return len(self.center)
 
     def _series(self, t: np.ndarray):
-        """The Fourier part and its two derivatives at times t (m,): (m, n) each."""
+        """Return the Fourier part and its two derivatives at times t (m,): (m, n) each."""
         harmonics = np.arange(1, self.sine.shape[1] + 1)
         omega = 2.0 * np.pi / self.period * harmonics                  # (L,)
         angle = t[:, None] * omega                                      # (m, L)
@@ -71,7 +71,7 @@ class ExcitationTrajectory:
         return f, df, ddf
 
     def _envelope(self, t: np.ndarray):
-        """Septic rise over [0, ramp] and fall over [duration - ramp, duration]: e, e', e''."""
+        """Return the envelope e, e', e'' (septic rise over [0, ramp], fall at the end)."""
         ramp = self.ramp
         rising = np.clip(t / ramp, 0.0, 1.0)
         falling = np.clip((self.duration - t) / ramp, 0.0, 1.0)
@@ -112,7 +112,7 @@ class ExcitationTrajectory:
         return q, dq, ddq
 
     def peaks(self, rate: float = 50.0) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Largest |q - c|, |q̇|, |q̈| per joint over the whole trajectory (grid of ``rate`` Hz)."""
+        """Return the largest |q - c|, |q̇|, |q̈| per joint (a grid of ``rate`` Hz)."""
         t = np.arange(0.0, self.duration, 1.0 / rate)
         q, dq, ddq = self.state(t)
         return (np.abs(q - self.center).max(axis=0), np.abs(dq).max(axis=0),
@@ -160,7 +160,7 @@ def fit_to_limits(trajectory: ExcitationTrajectory, limits: Limits) -> Excitatio
 def random_trajectory(limits: Limits, harmonics: int = 5, period: float = 10.0,
                       duration: float = 120.0, ramp: float = 2.0,
                       seed: int = 0) -> ExcitationTrajectory:
-    """A trajectory with random coefficients (falling with the harmonic) scaled to the limits."""
+    """Return random coefficients (falling with the harmonic) scaled to the limits."""
     rng = np.random.default_rng(seed)
     n = len(limits.lower)
     sine, cosine = rng.normal(0.0, 1.0, (2, n, harmonics)) / np.arange(1, harmonics + 1)
@@ -172,7 +172,7 @@ def random_trajectory(limits: Limits, harmonics: int = 5, period: float = 10.0,
 
 def symmetric_limits(n: int, position: float, velocity: float,
                      acceleration: float) -> Limits:
-    """The same limits on every joint: ±position rad, ±velocity rad/s, ±acceleration rad/s^2."""
+    """Return equal limits for n joints: ±position rad, ±velocity rad/s, ±acceleration rad/s^2."""
     return Limits(lower=np.full(n, -position), upper=np.full(n, position),
                   velocity=np.full(n, velocity), acceleration=np.full(n, acceleration))
 
@@ -190,7 +190,8 @@ class ConditionObjective:
     def __init__(self, dynamics: RobotDynamics, thresholds: np.ndarray, samples: int = 120,
                  seed: int = 0):
         self.regressor = SensorRegressor(dynamics)
-        self.scales = _scales(self.regressor.parameters(with_payload=False), 1e-6)
+        self.columns = self.regressor.link_columns
+        self.scales = _scales(self.regressor.link_parameters(), 1e-6)
         self.row_weights = 1.0 / np.asarray(thresholds, dtype=float)
         self.samples = samples
         rng = np.random.default_rng(seed)
@@ -203,7 +204,7 @@ class ConditionObjective:
         self.basis = vt[:rank].T
 
     def _scaled_matrix(self, q, dq, ddq) -> np.ndarray:
-        matrix = self.regressor.matrix(q, dq, ddq) * self.scales
+        matrix = self.regressor.matrix(q, dq, ddq)[:, :, self.columns] * self.scales
         matrix = matrix * self.row_weights[None, :, None]
         matrix = matrix - matrix.mean(axis=0)
         return matrix.reshape(-1, matrix.shape[-1])
@@ -290,7 +291,7 @@ def write_csv(path, trajectory: ExcitationTrajectory, joint_names: Sequence[str]
 def joint_trajectory(trajectory: ExcitationTrajectory, joint_names: Sequence[str],
                      rate: float = 10.0) -> dict:
     """
-    The trajectory as a ``trajectory_msgs/msg/JointTrajectory`` in YAML form.
+    Return the trajectory as a ``trajectory_msgs/msg/JointTrajectory`` in YAML form.
 
     Points every 1/rate s with positions, velocities and accelerations (a
     joint_trajectory_controller interpolates them with quintic splines).

@@ -47,7 +47,7 @@ What the fit does (:func:`identify`):
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Sequence, Tuple
 
 import numpy as np
 import pinocchio as pin
@@ -224,21 +224,16 @@ def body_parameters(inertia: pin.Inertia) -> np.ndarray:
     return np.asarray(inertia.toDynamicParameters(), dtype=float).copy()
 
 
-def payload_inertia(dynamics: RobotDynamics, payload: RigidBody) -> pin.Inertia:
-    """A payload (last link's frame, as in the params file) in the last joint's frame."""
-    return dynamics.joint_M_dh[-1].act(pin.Inertia(
-        float(payload.mass), np.asarray(payload.com, dtype=float),
-        np.asarray(payload.inertia, dtype=float)))
-
-
 class SensorRegressor:
     """
-    The sensor reading's regressor over the moving bodies' inertial parameters.
+    The sensor reading's regressor over the bodies' inertial parameters.
 
-    Built from :attr:`RobotDynamics.model` (any joint types and tree): the same bodies on
-    joints below a free-flyer root placed at the sensor frame, gravity in the sensor frame.
-    At rest on the root, Pinocchio's joint-torque regressor's first six rows are the
-    wrench the root must receive, in the sensor frame; the sensor reads its opposite.
+    Built from :attr:`RobotDynamics.model` (any joint types and tree, so either model
+    source): the same bodies on joints below a free-flyer root placed at the sensor frame,
+    gravity in the sensor frame. At rest on the root, Pinocchio's joint-torque regressor's
+    first six rows are the wrench the root must receive, in the sensor frame; the sensor
+    reads its opposite. Columns: 10 per joint of the model (Pinocchio's joint order); the
+    followed links are at :attr:`link_columns`.
     """
 
     def __init__(self, dynamics: RobotDynamics):
@@ -259,8 +254,18 @@ class SensorRegressor:
         self.model = model
         self.data = model.createData()
         self.bodies = source.njoints - 1
-        self._root_q = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
         self.dynamics = dynamics
+        self._root = (np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]), np.zeros(6))
+
+    def columns(self, joint: int) -> slice:
+        """Return the 10 columns of Pinocchio joint ``joint`` (1-based) of the dynamics' model."""
+        return slice(BODY_PARAMETERS * (joint - 1), BODY_PARAMETERS * joint)
+
+    @property
+    def link_columns(self) -> np.ndarray:
+        """Column indices of the followed links, link 1 first (10 each)."""
+        return np.concatenate([np.arange(BODY_PARAMETERS * (j - 1), BODY_PARAMETERS * j)
+                               for j in self.dynamics.link_joints])
 
     def matrix(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """
@@ -269,7 +274,7 @@ class SensorRegressor:
         Parameters
         ----------
         q, dq, ddq : numpy.ndarray
-            (m, n) joint states.
+            (m, n) the followed joints' states.
 
         Returns
         -------
@@ -277,28 +282,31 @@ class SensorRegressor:
             (m, 6, 10 bodies): reading [N, N m] = this @ θ (+ constant load + bias).
 
         """
-        zeros = np.zeros(6)
+        root_q, root_v = self._root
         out = np.empty((len(q), 6, BODY_PARAMETERS * self.bodies))
         for k in range(len(q)):
+            q_model, v_model, a_model = self.dynamics.configuration(q[k], dq[k], ddq[k])
             y = pin.computeJointTorqueRegressor(
-                self.model, self.data, np.concatenate((self._root_q, q[k])),
-                np.concatenate((zeros, dq[k])), np.concatenate((zeros, ddq[k])))
+                self.model, self.data, np.concatenate((root_q, q_model)),
+                np.concatenate((root_v, v_model)), np.concatenate((root_v, a_model)))
             out[k] = -y[:6, BODY_PARAMETERS:]
         return out
 
-    def parameters(self, with_payload: bool = True) -> np.ndarray:
-        """(10 bodies,) the dynamics' body parameters (the current payload included or not)."""
-        inertias = list(self.dynamics.link_inertias)
-        if with_payload:
-            inertias[-1] = self.dynamics.model.inertias[self.bodies]
-        return np.concatenate([body_parameters(i) for i in inertias])
+    def parameters(self) -> np.ndarray:
+        """(10 bodies,) every body's parameters as the dynamics have them (payload included)."""
+        inertias = self.dynamics.model.inertias
+        return np.concatenate([body_parameters(inertias[j]) for j in range(1, self.bodies + 1)])
+
+    def link_parameters(self) -> np.ndarray:
+        """(10 n,) the followed links' own parameters (no payload), link 1 first."""
+        return np.concatenate([body_parameters(i) for i in self.dynamics.link_inertias])
 
     def constant_load(self) -> np.ndarray:
         """(6,) what the dynamics add to the bodies' load: the base part's weight, N and N m."""
-        q = pin.neutral(self.dynamics.model)
-        zero = np.zeros(self.dynamics.model.nv)
-        moving = self.matrix(q[None], zero[None], zero[None])[0] @ self.parameters()
-        return self.dynamics.sensor_wrench(q, zero, zero) - moving
+        n = self.dynamics.n
+        zero = np.zeros(n)
+        moving = self.matrix(zero[None], zero[None], zero[None])[0] @ self.parameters()
+        return self.dynamics.sensor_wrench(zero, zero, zero) - moving
 
 
 @dataclass(frozen=True)
@@ -485,7 +493,7 @@ def _normal_equations(scaled, target, weights):
 
 
 def _bias(scaled, target, weights, delta):
-    """The bias that best fits given the parameters: per-axis weighted mean residual."""
+    """Return the best bias for given parameters: the per-axis weighted mean residual."""
     return np.einsum('ka,ka->a', weights, target - scaled @ delta) / weights.sum(axis=0)
 
 
@@ -582,22 +590,28 @@ def identify_links(dynamics: RobotDynamics, motion: Motion, prior_bias: np.ndarr
                    config: IdentificationConfig = IdentificationConfig()
                    ) -> Tuple[Fit, Tuple[RigidBody, ...]]:
     """
-    Identify every moving link's parameters and the bias; the payload held as given.
+    Identify every followed link's parameters and the bias; the payload held as given.
+
+    Bodies the detector does not follow (a gripper's fingers held at zero) keep their
+    values.
 
     Returns
     -------
     (Fit, tuple of RigidBody)
-        The fit, and the links in the params file's frames (each link's D-H frame).
+        The fit, and the links in their ``links.*`` frames (D-H frame {i}, or the URDF
+        joint's child link).
 
     """
     regressor = SensorRegressor(dynamics)
     matrix = regressor.matrix(motion.q, motion.dq, motion.ddq)
-    payload = body_parameters(payload_inertia(dynamics, dynamics.payload))
-    known = regressor.constant_load() + matrix[:, :, -BODY_PARAMETERS:] @ payload
-    fit = identify(matrix, motion.wrenches, known, regressor.parameters(with_payload=False),
-                   prior_bias, motion.noise, config.prior_std, config=config)
+    columns = regressor.link_columns
+    own = regressor.link_parameters()
+    known = regressor.constant_load() + matrix @ regressor.parameters() \
+        - matrix[:, :, columns] @ own
+    fit = identify(matrix[:, :, columns], motion.wrenches, known, own, prior_bias,
+                   motion.noise, config.prior_std, config=config)
     links = tuple(body_in_link_frame(theta, frame) for theta, frame in zip(
-        fit.parameters.reshape(-1, BODY_PARAMETERS), dynamics.joint_M_dh))
+        fit.parameters.reshape(-1, BODY_PARAMETERS), dynamics.description.joint_M_links))
     return fit, links
 
 
@@ -610,13 +624,15 @@ def identify_payload(dynamics: RobotDynamics, motion: Motion, prior_bias: np.nda
     Returns
     -------
     (Fit, RigidBody)
-        The fit, and the payload in the last link's frame (as ``payload.*``).
+        The fit, and the payload in the last link's ``links.*`` frame.
 
     """
     regressor = SensorRegressor(dynamics)
     matrix = regressor.matrix(motion.q, motion.dq, motion.ddq)
-    known = regressor.constant_load() + matrix @ regressor.parameters(with_payload=False)
-    prior = body_parameters(payload_inertia(dynamics, dynamics.payload))
-    fit = identify(matrix[:, :, -BODY_PARAMETERS:], motion.wrenches, known, prior, prior_bias,
+    columns = regressor.columns(dynamics.link_joints[-1])
+    prior = np.asarray(dynamics.payload_parameters, dtype=float)
+    known = regressor.constant_load() + matrix @ regressor.parameters() \
+        - matrix[:, :, columns] @ prior
+    fit = identify(matrix[:, :, columns], motion.wrenches, known, prior, prior_bias,
                    motion.noise, config.payload_prior_std, min_mass=1.0, config=config)
-    return fit, body_in_link_frame(fit.parameters, dynamics.joint_M_dh[-1])
+    return fit, body_in_link_frame(fit.parameters, dynamics.description.joint_M_links[-1])

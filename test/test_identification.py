@@ -12,10 +12,6 @@ import dataclasses
 import subprocess
 import sys
 
-import numpy as np
-import pinocchio as pin
-import pytest
-
 from collision_detector import identification as ident
 from collision_detector.bag import write_bag
 from collision_detector.config import read_description, read_params_file
@@ -27,6 +23,9 @@ from collision_detector.sim.cell import CellConfig, Push, SimulatedCell
 from collision_detector.sim.model_error import perturbed_params
 from collision_detector.sim.trajectory import MotionCycle
 from collision_detector.tools import identify
+import numpy as np
+import pinocchio as pin
+import pytest
 
 BIAS = (0.3, -0.2, 1.5, 0.02, -0.03, 0.01)
 CELL = CellConfig(bias=BIAS)
@@ -104,7 +103,7 @@ def test_offline_states_are_the_true_states(paper_params):
 
 @pytest.fixture(scope='module')
 def paper_case(tmp_path_factory):
-    """The paper robot, 60 s of excitation with a brief 40 N contact; a ±20 % prior."""
+    """Record the paper robot, 60 s of excitation with a brief 40 N contact; a ±20 % prior."""
     from collision_detector.model.validation import load_params_file
     from conftest import REPO_ROOT
     params = load_params_file(REPO_ROOT / 'config' / 'paper_robot.yaml')
@@ -135,8 +134,10 @@ def test_identify_paper_robot(paper_case, capsys):
 
 def test_unidentifiable_parameters_stay_at_the_prior(paper_case):
     """
+    Keep what no motion can see at the prior.
+
     Joint 1 is vertical through the sensor, joint 2's origin on its axis: no motion sees
-    link 1's mass, m c_z, I_xx, I_xy, I_yy, nor link 2's mass; they keep their prior.
+    link 1's mass, m c_z, I_xx, I_xy, I_yy, nor link 2's mass.
 
     (Up to what physical consistency needs: this robot's link 1 is nearly a rod along
     joint 1, I_xx close to I_yy + I_zz about its joint origin; the data's I_zz with the
@@ -208,7 +209,7 @@ def test_payload_only_recovers_a_tool(paper_params, tmp_path, capsys):
 
 @pytest.fixture(scope='module')
 def short_bags(tmp_path_factory):
-    """A usable 12 s bag in both storages, a 3 s one, and the paper robot's params file."""
+    """Record a usable 12 s bag in both storages, a 3 s one, and the paper robot's params file."""
     from collision_detector.model.validation import load_params_file
     from conftest import REPO_ROOT
     params = load_params_file(REPO_ROOT / 'config' / 'paper_robot.yaml')
@@ -227,7 +228,7 @@ def _run_tool(args):
 
 
 def _cut(source, target, storage):
-    """A copy of a bag as a crash leaves it: the data file cut, no metadata.yaml."""
+    """Copy a bag and cut its data file in half, as a crash leaves it."""
     import shutil
     shutil.copytree(source, target)
     data = next(p for p in target.iterdir() if p.suffix in ('.mcap', '.db3'))
@@ -255,8 +256,8 @@ def test_bad_input_is_one_line_and_nothing_written(short_bags, tmp_path, case):
                             dict(params, joint_names=['j1', 'j2', 'joint3']))
         expect = "['j1', 'j2']"
     elif case == 'refused params':
-        good = write_params(tmp_path / 'in.yaml', dict(params, **{'links.mass': [1.0, -2.0,
-                                                                                3.0]}))
+        refused = dict(params, **{'links.mass': [1.0, -2.0, 3.0]})
+        good = write_params(tmp_path / 'in.yaml', refused)
         expect = 'links.mass'
     elif case in ('cut mcap', 'cut sqlite3'):
         storage = case.split()[1]

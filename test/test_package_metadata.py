@@ -5,6 +5,8 @@ rosdep installs what package.xml declares, nothing else: a module imported but n
 works on the developer's machine and fails on a fresh one. Every third-party import of the
 package (every ``import`` statement of every module, at any depth, parsed with ``ast``) must
 map to an ``exec_depend``; every one of the tests to an ``exec_depend`` or ``test_depend``.
+A module rosdep has no key for is pinned in ``scripts/requirements.txt`` (pip) and named in a
+comment of package.xml instead.
 """
 
 import ast
@@ -15,7 +17,10 @@ import xml.etree.ElementTree as ElementTree
 REPO_ROOT = Path(__file__).resolve().parent.parent
 # Python modules whose rosdep key is not their own name.
 ROSDEP_KEY = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'pytest': 'python3-pytest',
-              'hypothesis': 'python3-hypothesis', 'pinocchio': 'pinocchio'}
+              'hypothesis': 'python3-hypothesis', 'pinocchio': 'pinocchio',
+              'scipy': 'python3-scipy'}
+# Python modules rosdep has no key for (installed with pip).
+PIP_ONLY = {'rosbags'}
 # Part of this repository: the package, the benchmarks, and the tests' own modules.
 LOCAL = {'collision_detector', 'bench'} | {path.stem for path in (REPO_ROOT / 'test').glob('*.py')}
 
@@ -39,7 +44,12 @@ def third_party(names):
 
 def declared(*tags):
     root = ElementTree.parse(REPO_ROOT / 'package.xml').getroot()
-    return {element.text.strip() for tag in tags for element in root.iter(tag)}
+    keys = {element.text.strip() for tag in tags for element in root.iter(tag)}
+    text = (REPO_ROOT / 'package.xml').read_text(encoding='utf-8')
+    pinned = (REPO_ROOT / 'scripts' / 'requirements.txt').read_text(encoding='utf-8')
+    return keys | {name for name in PIP_ONLY
+                   if '<!--' in text and f'pip install {name}' in text
+                   and f'\n{name}==' in pinned}
 
 
 def test_every_import_of_the_package_is_an_exec_depend():

@@ -70,11 +70,6 @@ class RobotDynamics:
         self.skeletons = robot.skeletons
         self.set_payload(robot.payload)
 
-    @property
-    def joint_M_dh(self) -> Tuple[pin.SE3, ...]:
-        """For each link, its params-file frame (D-H frame {i}) in Pinocchio joint frame i."""
-        return self._joint_M_dh
-
     def set_payload(self, payload: RigidBody):
         """
         Carry ``payload`` on the last link from the next prediction on (replaces the last).

@@ -35,6 +35,8 @@ def perturbed_params(params: Mapping[str, Any], level: float, seed: int,
         Largest relative error, e.g. 0.2.
     seed : int
         Seed of the draws.
+    base : bool
+        Perturb ``base.*`` too.
 
     """
     rng = np.random.default_rng([seed, 104729])

@@ -19,7 +19,7 @@ import warnings
 from .. import config
 from ..bag import BagError, JOINT_STATES_TOPIC, read_bag, Recording, WRENCH_TOPIC
 from ..identification import IdentificationError
-from ..model.description import RobotDescription
+from ..model.robot import RobotModel
 from ..model.validation import dump_params_file, ParameterError, PhysicsWarning
 
 
@@ -31,7 +31,7 @@ EXPECTED = (ToolError, BagError, ParameterError, IdentificationError)
 
 
 def parser(prog: str, description: str, out: bool = False) -> argparse.ArgumentParser:
-    """An argument parser with ``BAG``, ``--params``, the topic options and maybe ``--out``."""
+    """Return a parser with ``BAG``, ``--params``, the topic options and maybe ``--out``."""
     result = argparse.ArgumentParser(prog=prog, description=description)
     result.add_argument('bag', metavar='BAG', help='rosbag2 directory (mcap or sqlite3)')
     result.add_argument('--params', required=True, metavar='IN.yaml',
@@ -54,11 +54,22 @@ def read_params(path) -> dict:
         return config.read_params_file(path)
 
 
-def read_description(params) -> RobotDescription:
-    """The robot description of validated params (physics doubts are the node's to log)."""
+def read_robot(params) -> RobotModel:
+    """
+    Return the robot model of validated params, either source (physics doubts: the node's).
+
+    Raises
+    ------
+    ToolError
+        ``model.source`` ``urdf`` without ``model.urdf_file``: offline, no topic delivers it.
+
+    """
+    if config.urdf_from_topic(params):
+        raise ToolError('model.urdf_file is empty: offline tools cannot read the URDF from '
+                        'the robot_description topic; give its file')
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', PhysicsWarning)
-        return config.read_description(params)
+        return config.read_robot_model(params)
 
 
 def read_recording(args) -> Recording:
@@ -67,7 +78,7 @@ def read_recording(args) -> Recording:
 
 
 def dump_params(flat, comment: str) -> str:
-    """A params file's text: the parameters (floats as floats) under a comment block."""
+    """Return a params file's text: the parameters (floats as floats) under a comment block."""
     def plain(value):
         if isinstance(value, (list, tuple)):
             return [plain(v) for v in value]
@@ -84,6 +95,10 @@ def write_atomically(path, text: str, check: Optional[Callable[[Path], None]] = 
 
     Parameters
     ----------
+    path : str or pathlib.Path
+        The file to write.
+    text : str
+        Its content.
     check : callable, optional
         Called with the temporary file's path before it replaces ``path``; raising stops
         the write (the temporary file is removed, ``path`` untouched).

@@ -16,8 +16,10 @@ import time
 import numpy as np
 
 from . import cli
+from .. import config
 from .. import identification as ident
 from ..model.dynamics import RobotDynamics
+from ..model.robot import expressed_in
 
 DESCRIPTION = __doc__.strip().splitlines()[0]
 
@@ -37,7 +39,7 @@ def _wrap(prefix: str, items, width: int = 88) -> list:
 
 def report(fit: ident.Fit, labels, bag: str, duration: float, what: str,
            seconds: float) -> str:
-    """The summary (printed, and the OUT file's comment block), lines of text."""
+    """Return the summary (printed, and the OUT file's comment block) as lines of text."""
     stayed, partly = ident.at_prior(fit, labels)
     width = max(len(a) for a in ident.AXES)
     lines = [f'identified {what} and sensor.bias from {bag} '
@@ -67,11 +69,11 @@ def report(fit: ident.Fit, labels, bag: str, duration: float, what: str,
 def identify(args):
     """Do the work of the tool (raises the tools' expected errors on bad input)."""
     params = cli.read_params(args.params)
-    description = cli.read_description(params)
-    prior_bias = np.asarray(params.get('sensor.bias') or [0.0] * 6, dtype=float)
-    dynamics = RobotDynamics(description)
+    robot = cli.read_robot(params)
+    prior_bias = config.read_pipeline_config(params).bias
+    dynamics = RobotDynamics(robot)
     recording = cli.read_recording(args)
-    joint_stamps, positions = recording.joint_arrays(description.joint_names)
+    joint_stamps, positions = recording.joint_arrays(robot.joint_names)
     wrench_stamps, wrenches = recording.wrench_arrays()
     started = time.perf_counter()
     motion = ident.offline_states(joint_stamps, positions, wrench_stamps, wrenches)
@@ -80,19 +82,22 @@ def identify(args):
         fit, payload = ident.identify_payload(dynamics, motion, prior_bias)
         labels = ident.parameter_labels(['payload'])
         what = 'payload.*'
+        # payload.* are given in payload.frame (the last link's links.* frame by default).
+        links_M_frame = robot.payload_frames[params.get('payload.frame') or '']
+        payload = expressed_in(payload, links_M_frame.inverse())
         out['payload.mass'] = payload.mass
         out['payload.com'] = payload.com.tolist()
         out['payload.inertia'] = ident.inertia_values(payload.inertia)
     else:
         fit, links = ident.identify_links(dynamics, motion, prior_bias)
-        labels = ident.parameter_labels([f'link {i + 1}' for i in range(description.n)])
+        labels = ident.parameter_labels([f'link {i + 1}' for i in range(robot.n)])
         what = 'links.*'
         out['links.mass'] = [link.mass for link in links]
         out['links.com'] = [float(v) for link in links for v in link.com]
         out['links.inertia'] = [v for link in links for v in ident.inertia_values(link.inertia)]
-        if params.get('model.source', 'dh') != 'urdf':
-            out['base.mass'] = description.base.mass
-            out['base.com'] = description.base.com.tolist()
+        if config.model_source(params) == 'dh':
+            out['base.mass'] = float(robot.base.mass)
+            out['base.com'] = np.asarray(robot.base.com, dtype=float).tolist()
     out['sensor.bias'] = fit.bias.tolist()
     summary = report(fit, labels, args.bag, motion.duration, what,
                      time.perf_counter() - started)
