@@ -28,6 +28,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <!-- The offline tools read bags with rosbags, for which rosdep has no key:
        pip install rosbags==0.11.9 (scripts/requirements.txt). -->
 

@@ -35,6 +35,9 @@ setup(
             'simulated_cell = collision_detector.sim.cell_node:main',
             'demo = collision_detector.sim.demo:main',
             'identify = collision_detector.tools.identify:main',
+            'excitation = collision_detector.tools.excitation:main',
+            'tune_thresholds = collision_detector.tools.tune_thresholds:main',
+            'replay = collision_detector.tools.replay:main',
         ],
     },
 )

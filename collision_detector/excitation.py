@@ -113,7 +113,13 @@ class ExcitationTrajectory:
 
     def peaks(self, rate: float = 50.0) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the largest |q - c|, |q̇|, |q̈| per joint (a grid of ``rate`` Hz)."""
-        t = np.arange(0.0, self.duration, 1.0 / rate)
+        edge = self.ramp + self.period
+        if self.duration > 2.0 * edge:
+            # Between the ramps the series repeats: one period after each ramp covers it.
+            t = np.concatenate((np.arange(0.0, edge, 1.0 / rate),
+                                np.arange(self.duration - edge, self.duration, 1.0 / rate)))
+        else:
+            t = np.arange(0.0, self.duration, 1.0 / rate)
         q, dq, ddq = self.state(t)
         return (np.abs(q - self.center).max(axis=0), np.abs(dq).max(axis=0),
                 np.abs(ddq).max(axis=0))
@@ -276,16 +282,15 @@ def optimise(dynamics: RobotDynamics, limits: Limits, thresholds: Sequence[float
     return trajectory, objective(trajectory)
 
 
-def write_csv(path, trajectory: ExcitationTrajectory, joint_names: Sequence[str],
+def write_csv(stream, trajectory: ExcitationTrajectory, joint_names: Sequence[str],
               rate: float = 100.0):
     """Write ``t, q..., dq..., ddq...`` rows at ``rate`` Hz (s, rad, rad/s, rad/s^2)."""
     t = np.arange(0.0, trajectory.duration + 0.5 / rate, 1.0 / rate)
     q, dq, ddq = trajectory.state(np.minimum(t, trajectory.duration - 1e-9))
     header = ['t'] + [f'{kind}_{name}' for kind in ('q', 'dq', 'ddq') for name in joint_names]
-    with open(path, 'w', encoding='utf-8') as stream:
-        stream.write(','.join(header) + '\n')
-        for row in np.column_stack((t, q, dq, ddq)):
-            stream.write(','.join(f'{v:.9g}' for v in row) + '\n')
+    stream.write(','.join(header) + '\n')
+    for row in np.column_stack((t, q, dq, ddq)):
+        stream.write(','.join(f'{v:.9g}' for v in row) + '\n')
 
 
 def joint_trajectory(trajectory: ExcitationTrajectory, joint_names: Sequence[str],
@@ -302,9 +307,9 @@ def joint_trajectory(trajectory: ExcitationTrajectory, joint_names: Sequence[str
     points = []
     for k, stamp in enumerate(t):
         sec = int(np.floor(stamp))
-        points.append({'positions': [round(float(v), 9) for v in q[k]],
-                       'velocities': [round(float(v), 9) for v in dq[k]],
-                       'accelerations': [round(float(v), 9) for v in ddq[k]],
+        points.append({'positions': [round(float(v), 9) + 0.0 for v in q[k]],
+                       'velocities': [round(float(v), 9) + 0.0 for v in dq[k]],
+                       'accelerations': [round(float(v), 9) + 0.0 for v in ddq[k]],
                        'time_from_start': {'sec': sec,
                                            'nanosec': int(round((stamp - sec) * 1e9))}})
     return {'header': {'frame_id': ''}, 'joint_names': list(joint_names), 'points': points}

@@ -10,7 +10,7 @@ little later instead of never), and feed the localizer: it sees only settled sam
 from collections import deque
 from dataclasses import replace
 import math
-from typing import Optional, Tuple
+from typing import Callable, Optional, Tuple
 
 import numpy as np
 
@@ -42,6 +42,9 @@ class SettledStage:
         self._detector = detector
         self.localizer = localizer
         self._pending: deque = deque(maxlen=max_pending)
+        # Called with (stamp, compensated, widening) at every settled judgement: the
+        # offline tools' view of the settled stream's statistic (None: nobody listens).
+        self.listener: Optional[Callable[[float, np.ndarray, np.ndarray], None]] = None
         self.reset()
 
     def reconfigure(self, localization: LocalizationConfig):
@@ -85,6 +88,8 @@ class SettledStage:
             load, widening, _ = settled
             compensated = wrench - load - bias
             published.append((stamp, compensated))
+            if self.listener is not None:
+                self.listener(stamp, compensated, widening)
             excess, self.calm = judge(compensated, thresholds + widening, thresholds,
                                       release_ratio)
             self._detector.update_settled(stamp, excess, self.calm)

@@ -470,11 +470,12 @@ def test_six_dof_flange_at_zero(six_dof_params):
 # Every module that must import without ROS, by name: a module added to the core must be
 # added here, and one deleted fails the test (the discovery below must find exactly these).
 CORE_MODULES = (
-    'config', 'detection', 'joint_state', 'localization', 'pipeline', 'prediction',
-    'settled', 'tare',
+    'bag', 'config', 'detection', 'excitation', 'identification', 'joint_state',
+    'localization', 'pipeline', 'prediction', 'replay', 'settled', 'tare', 'thresholds',
     'model.description', 'model.dh', 'model.dynamics', 'model.geometry', 'model.robot',
     'model.urdf', 'model.validation',
-    'sim.cell', 'sim.demo', 'sim.evaluation', 'sim.trajectory',
+    'sim.cell', 'sim.demo', 'sim.evaluation', 'sim.model_error', 'sim.trajectory',
+    'tools.cli', 'tools.excitation', 'tools.identify', 'tools.replay', 'tools.tune_thresholds',
 )
 # The ROS side: the node and its units, and the simulated cell's own node and monitor.
 ROS_MODULES = ('ros.', 'sim.cell_node', 'sim.monitor')

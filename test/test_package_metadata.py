@@ -18,7 +18,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 # Python modules whose rosdep key is not their own name.
 ROSDEP_KEY = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'pytest': 'python3-pytest',
               'hypothesis': 'python3-hypothesis', 'pinocchio': 'pinocchio',
-              'scipy': 'python3-scipy'}
+              'scipy': 'python3-scipy', 'matplotlib': 'python3-matplotlib'}
 # Python modules rosdep has no key for (installed with pip).
 PIP_ONLY = {'rosbags'}
 # Part of this repository: the package, the benchmarks, and the tests' own modules.

@@ -9,6 +9,7 @@ complete or not at all.
 """
 
 import argparse
+from contextlib import contextmanager
 import os
 from pathlib import Path
 import sys
@@ -19,8 +20,10 @@ import warnings
 from .. import config
 from ..bag import BagError, JOINT_STATES_TOPIC, read_bag, Recording, WRENCH_TOPIC
 from ..identification import IdentificationError
+from ..model.dynamics import RobotDynamics
 from ..model.robot import RobotModel
 from ..model.validation import dump_params_file, ParameterError, PhysicsWarning
+from ..pipeline import Pipeline, PipelineConfig
 
 
 class ToolError(ValueError):
@@ -72,6 +75,12 @@ def read_robot(params) -> RobotModel:
         return config.read_robot_model(params)
 
 
+def pipeline(params, robot: RobotModel, pipeline_config: Optional[PipelineConfig] = None
+             ) -> Pipeline:
+    """Return the detector the node would build from ``params`` (the same classes)."""
+    return Pipeline(RobotDynamics(robot), pipeline_config or config.read_pipeline_config(params))
+
+
 def read_recording(args) -> Recording:
     """Read the bag named by the parsed arguments."""
     return read_bag(args.bag, args.wrench_topic, args.joint_states_topic)
@@ -89,6 +98,38 @@ def dump_params(flat, comment: str) -> str:
     return dump_params_file({name: plain(value) for name, value in flat.items()}, comment)
 
 
+@contextmanager
+def atomic_path(path):
+    """
+    Yield a temporary path beside ``path`` that replaces it when the block succeeds.
+
+    On any error the temporary file is removed and ``path`` is left as it was: a file
+    appears complete or not at all.
+    """
+    path = Path(path)
+    try:
+        handle, temporary = tempfile.mkstemp(prefix=f'.{path.name}.', suffix=path.suffix,
+                                             dir=path.parent)
+    except OSError as error:
+        raise ToolError(f'{path}: cannot write ({error.strerror})') from None
+    os.close(handle)
+    try:
+        yield Path(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+
+
+@contextmanager
+def atomic_stream(path):
+    """Yield a text stream whose content replaces ``path`` when the block succeeds."""
+    with atomic_path(path) as temporary:
+        with open(temporary, 'w', encoding='utf-8') as stream:
+            yield stream
+
+
 def write_atomically(path, text: str, check: Optional[Callable[[Path], None]] = None):
     """
     Write ``text`` to ``path`` through a temporary file in the same directory.
@@ -104,22 +145,10 @@ def write_atomically(path, text: str, check: Optional[Callable[[Path], None]] = 
         the write (the temporary file is removed, ``path`` untouched).
 
     """
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path('.')
-    try:
-        handle, temporary = tempfile.mkstemp(prefix=f'.{path.name}.', dir=directory)
-    except OSError as error:
-        raise ToolError(f'{path}: cannot write ({error.strerror})') from None
-    try:
-        with os.fdopen(handle, 'w', encoding='utf-8') as stream:
-            stream.write(text)
+    with atomic_path(path) as temporary:
+        temporary.write_text(text, encoding='utf-8')
         if check is not None:
-            check(Path(temporary))
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
+            check(temporary)
 
 
 def run(prog: str, work: Callable[[argparse.Namespace], None],

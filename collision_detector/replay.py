@@ -1,0 +1,191 @@
+"""
+The detector over a recording: the node's :class:`~.pipeline.Pipeline`, fed as the node feeds it.
+
+:func:`replay` hands the bag's messages to one pipeline in the bag's order (the order the
+node received them in), joint states through ``add_joint_state`` and wrenches through
+``process``, with the stamps and values the node would parse from the same messages; its
+rows are therefore what the node publishes: the flag for every wrench sample, the
+compensated wrench where the node publishes one, the contact point while a collision is
+active. :func:`events` condenses them into collision events; :func:`write_csv` writes the
+contract's CSV and :func:`plot` the trace picture.
+"""
+
+from dataclasses import dataclass
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from .bag import JointStateSample, Recording
+from .pipeline import Pipeline, SampleResult
+
+CSV_HEADER = ('stamp', 'fx', 'fy', 'fz', 'mx', 'my', 'mz', 'collision', 'px', 'py', 'pz')
+
+
+@dataclass(frozen=True)
+class Row:
+    """
+    What the node publishes for one wrench sample.
+
+    Attributes
+    ----------
+    sec, nanosec : int
+        The sample's header stamp.
+    result : SampleResult
+        The pipeline's judgement (flag, compensated wrench, thresholds, contact, fault).
+    active : bool
+        Whether a collision is active after it (the flag also rises for unknown state,
+        fail-safe; this does not).
+
+    """
+
+    sec: int
+    nanosec: int
+    result: SampleResult
+    active: bool
+
+    @property
+    def stamp(self) -> float:
+        """Header stamp, s (sec + nanosec 1e-9)."""
+        return self.sec + self.nanosec * 1e-9
+
+
+@dataclass(frozen=True)
+class Event:
+    """
+    One collision: from the flag's rise to its fall.
+
+    Attributes
+    ----------
+    start : float
+        Stamp of the first flagged sample, s.
+    end : float or None
+        Stamp of the first sample after it no longer flagged, s (None: still active when
+        the recording ends).
+    peak_force : float
+        Largest compensated force magnitude during it, N.
+    point : numpy.ndarray or None
+        (3,) the last contact point estimated during it, sensor frame, m.
+
+    """
+
+    start: float
+    end: Optional[float]
+    peak_force: float
+    point: Optional[np.ndarray]
+
+
+def replay(recording: Recording, pipeline: Pipeline) -> Tuple[Row, ...]:
+    """
+    Run the recording through the pipeline, message by message in the bag's order.
+
+    Returns
+    -------
+    tuple of Row
+        One per wrench message, in order.
+
+    """
+    rows = []
+    for message in recording.messages:
+        if isinstance(message, JointStateSample):
+            pipeline.add_joint_state(message.stamp, message.names, message.positions,
+                                     message.velocities)
+        else:
+            result = pipeline.process(message.stamp, message.wrench, message.frame_id)
+            rows.append(Row(sec=message.sec, nanosec=message.nanosec, result=result,
+                            active=pipeline.collision))
+    return tuple(rows)
+
+
+def events(rows: Sequence[Row]) -> Tuple[Event, ...]:
+    """Collision events of a replay: each run of samples with a collision active."""
+    found = []
+    start, peak, point = None, 0.0, None
+    for row in rows:
+        result = row.result
+        if row.active:
+            if start is None:
+                start, peak, point = row.stamp, 0.0, None
+            if result.compensated is not None:
+                peak = max(peak, float(np.linalg.norm(result.compensated[:3])))
+            if result.contact is not None:
+                point = np.array(result.contact.point, dtype=float)
+        elif start is not None:
+            found.append(Event(start=start, end=row.stamp, peak_force=peak, point=point))
+            start = None
+    if start is not None:
+        found.append(Event(start=start, end=None, peak_force=peak, point=point))
+    return tuple(found)
+
+
+def csv_rows(rows: Sequence[Row]):
+    """Yield the contract's CSV lines (no header): empty fields where nothing is published."""
+    for row in rows:
+        result = row.result
+        wrench = ([f'{v:.9g}' for v in result.compensated] if result.compensated is not None
+                  else [''] * 6)
+        point = ([f'{v:.9g}' for v in result.contact.point] if result.contact is not None
+                 else [''] * 3)
+        yield ','.join([f'{row.sec}.{row.nanosec:09d}', *wrench,
+                        '1' if result.collision else '0', *point])
+
+
+def write_csv(stream, rows: Sequence[Row]):
+    """Write the CSV (header and one line per wrench sample) to an open text stream."""
+    stream.write(','.join(CSV_HEADER) + '\n')
+    for line in csv_rows(rows):
+        stream.write(line + '\n')
+
+
+def plot(path, rows: Sequence[Row], title: str = ''):
+    """
+    Save the trace picture: compensated force and moment with threshold bands, flag, contacts.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        PNG to write.
+    rows : sequence of Row
+        A replay.
+    title : str
+        Figure title.
+
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    stamps = np.array([row.stamp for row in rows])
+    t0 = stamps[0] if stamps.size else 0.0
+    t = stamps - t0
+    nan6 = np.full(6, np.nan)
+    wrench = np.array([r.result.compensated if r.result.compensated is not None else nan6
+                       for r in rows]).reshape(-1, 6)
+    bands = np.array([r.result.thresholds if r.result.thresholds is not None else nan6
+                      for r in rows]).reshape(-1, 6)
+    flag = np.array([r.result.collision for r in rows], dtype=bool)
+    points = np.array([r.result.contact.point if r.result.contact is not None
+                       else np.full(3, np.nan) for r in rows]).reshape(-1, 3)
+    figure, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 8))
+    colours = ('tab:red', 'tab:green', 'tab:blue')
+    for panel, offset, unit in ((0, 0, 'force, N'), (1, 3, 'moment, N m')):
+        ax = axes[panel]
+        for k, (axis, colour) in enumerate(zip('xyz', colours)):
+            ax.plot(t, wrench[:, offset + k], color=colour, lw=0.6,
+                    label=('f' if offset == 0 else 'm') + axis)
+            ax.fill_between(t, -bands[:, offset + k], bands[:, offset + k], color=colour,
+                            alpha=0.08, lw=0)
+        ax.set_ylabel(unit)
+        ax.legend(loc='upper right', fontsize=8, ncol=3)
+    for ax in axes:
+        ax.fill_between(t, 0, 1, where=flag, transform=ax.get_xaxis_transform(),
+                        color='0.5', alpha=0.2, lw=0)
+    for k, (axis, colour) in enumerate(zip('xyz', colours)):
+        axes[2].plot(t, points[:, k], '.', ms=1.5, color=colour, label='p' + axis)
+    axes[2].set_ylabel('contact point, m')
+    axes[2].legend(loc='upper right', fontsize=8, ncol=3)
+    axes[2].set_xlabel(f's after {t0:.3f} s (grey: collision flag; bands: thresholds)')
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
