@@ -2,14 +2,17 @@
 The detector over a recording: the node's :class:`~.pipeline.Pipeline`, fed as the node feeds it.
 
 :func:`replay` hands the bag's messages to one pipeline in the bag's order (the order the
-node received them in), joint states through ``add_joint_state`` and wrenches through
-``process``, with the stamps and values the node would parse from the same messages; its
-rows are therefore what the node publishes: the flag for every wrench sample, the
-compensated wrench where the node publishes one, the contact point while a collision is
-active. :func:`events` condenses them into collision events; :func:`write_csv` writes the
+node received them in), joint states through ``add_joint_state`` and ``settle``, wrenches
+through ``process``, with the stamps and values the node would parse from the same
+messages, and pairs the settled compensated wrenches with their samples as the node does
+before publishing them; its rows are therefore what the node publishes: the flag for every
+wrench sample, its compensated wrench where the node publishes one (the settled one, once
+joint states cover the sample), the contact point while a collision is active.
+:func:`events` condenses them into collision events; :func:`write_csv` writes the
 contract's CSV and :func:`plot` the trace picture.
 """
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
@@ -31,10 +34,14 @@ class Row:
     sec, nanosec : int
         The sample's header stamp.
     result : SampleResult
-        The pipeline's judgement (flag, compensated wrench, thresholds, contact, fault).
+        The pipeline's immediate judgement (flag, thresholds, contact, fault).
     active : bool
         Whether a collision is active after it (the flag also rises for unknown state,
         fail-safe; this does not).
+    compensated : numpy.ndarray or None
+        (6,) what ``~/compensated_wrench`` publishes for it, N and N m: its settled
+        compensated wrench; None where the node publishes none (a fault, or the recording
+        ended before joint states covered it).
 
     """
 
@@ -42,6 +49,7 @@ class Row:
     nanosec: int
     result: SampleResult
     active: bool
+    compensated: Optional[np.ndarray] = None
 
     @property
     def stamp(self) -> float:
@@ -84,16 +92,32 @@ def replay(recording: Recording, pipeline: Pipeline) -> Tuple[Row, ...]:
         One per wrench message, in order.
 
     """
-    rows = []
+    judged = []
+    published = {}
+    # The node's pairing of settled wrenches with the samples they belong to.
+    headers: deque = deque(maxlen=2 * pipeline.config.max_pending)
+
+    def publish(settled):
+        for stamp, compensated in settled:
+            while headers and headers[0][0] < stamp:
+                headers.popleft()
+            if headers and headers[0][0] == stamp:
+                published[headers.popleft()[1]] = compensated
+
     for message in recording.messages:
         if isinstance(message, JointStateSample):
             pipeline.add_joint_state(message.stamp, message.names, message.positions,
                                      message.velocities)
+            publish(pipeline.settle())
         else:
             result = pipeline.process(message.stamp, message.wrench, message.frame_id)
-            rows.append(Row(sec=message.sec, nanosec=message.nanosec, result=result,
-                            active=pipeline.collision))
-    return tuple(rows)
+            if result.compensated is not None:
+                headers.append((message.stamp, len(judged)))
+            publish(result.settled)
+            judged.append((message, result, pipeline.collision))
+    return tuple(Row(sec=message.sec, nanosec=message.nanosec, result=result, active=active,
+                     compensated=published.get(k))
+                 for k, (message, result, active) in enumerate(judged))
 
 
 def events(rows: Sequence[Row]) -> Tuple[Event, ...]:
@@ -105,8 +129,8 @@ def events(rows: Sequence[Row]) -> Tuple[Event, ...]:
         if row.active:
             if start is None:
                 start, peak, point = row.stamp, 0.0, None
-            if result.compensated is not None:
-                peak = max(peak, float(np.linalg.norm(result.compensated[:3])))
+            if row.compensated is not None:
+                peak = max(peak, float(np.linalg.norm(row.compensated[:3])))
             if result.contact is not None:
                 point = np.array(result.contact.point, dtype=float)
         elif start is not None:
@@ -121,7 +145,7 @@ def csv_rows(rows: Sequence[Row]):
     """Yield the contract's CSV lines (no header): empty fields where nothing is published."""
     for row in rows:
         result = row.result
-        wrench = ([f'{v:.9g}' for v in result.compensated] if result.compensated is not None
+        wrench = ([f'{v:.9g}' for v in row.compensated] if row.compensated is not None
                   else [''] * 6)
         point = ([f'{v:.9g}' for v in result.contact.point] if result.contact is not None
                  else [''] * 3)
@@ -158,7 +182,7 @@ def plot(path, rows: Sequence[Row], title: str = ''):
     t0 = stamps[0] if stamps.size else 0.0
     t = stamps - t0
     nan6 = np.full(6, np.nan)
-    wrench = np.array([r.result.compensated if r.result.compensated is not None else nan6
+    wrench = np.array([r.compensated if r.compensated is not None else nan6
                        for r in rows]).reshape(-1, 6)
     bands = np.array([r.result.thresholds if r.result.thresholds is not None else nan6
                       for r in rows]).reshape(-1, 6)

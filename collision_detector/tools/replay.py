@@ -37,11 +37,11 @@ def replay(args):
         end = f'{event.end:.6f} s' if event.end is not None else 'still active at the end'
         print(f'  {k:3d}  start {event.start:.6f} s  end {end}  peak force '
               f'{event.peak_force:.2f} N  contact point {_point(event.point)}')
-    judged = [row.result.compensated for row in rows if row.result.compensated is not None]
+    judged = [row.compensated for row in rows if row.compensated is not None]
     faults = sum(row.result.fault is not None for row in rows)
     flagged = sum(row.result.collision for row in rows)
     duration = rows[-1].stamp - rows[0].stamp if len(rows) > 1 else 0.0
-    print(f'{len(rows)} wrench samples over {duration:.1f} s: {len(judged)} judged, '
+    print(f'{len(rows)} wrench samples over {duration:.1f} s: {len(judged)} compensated, '
           f'{faults} with a fault, {flagged} flagged')
     if judged:
         rms = np.sqrt(np.mean(np.square(judged), axis=0))
