@@ -60,8 +60,8 @@ class JointStateSample:
 
     Attributes
     ----------
-    stamp : float
-        Header stamp, s (sec + nanosec 1e-9).
+    sec, nanosec : int
+        Header stamp.
     names : tuple of str
         Joint names, the message's order.
     positions, velocities : numpy.ndarray
@@ -69,10 +69,16 @@ class JointStateSample:
 
     """
 
-    stamp: float
+    sec: int
+    nanosec: int
     names: Tuple[str, ...]
     positions: np.ndarray
     velocities: np.ndarray
+
+    @property
+    def stamp(self) -> float:
+        """Header stamp in seconds, computed as the node does: sec + nanosec 1e-9."""
+        return self.sec + self.nanosec * 1e-9
 
 
 Message = Union[WrenchSample, JointStateSample]
@@ -229,7 +235,8 @@ def _wrench(msg) -> WrenchSample:
 
 def _joint_state(msg) -> JointStateSample:
     stamp = msg.header.stamp
-    return JointStateSample(stamp=stamp.sec + stamp.nanosec * 1e-9, names=tuple(msg.name),
+    return JointStateSample(sec=int(stamp.sec), nanosec=int(stamp.nanosec),
+                            names=tuple(msg.name),
                             positions=np.asarray(msg.position, dtype=float),
                             velocities=np.asarray(msg.velocity, dtype=float))
 

@@ -248,6 +248,7 @@ def smallest_detected_force(point: np.ndarray, thresholds: np.ndarray,
 
     A force F at P (sensor frame) compensates to [F, P x F]; it is flagged when some axis'
     component exceeds its threshold: |F| > min_a δ_a / |(A u)_a|, A = [I; [P]x], u = F/|F|.
+    The directions are sampled over the sphere and the worst one refined by a local search.
 
     Returns
     -------
@@ -256,12 +257,24 @@ def smallest_detected_force(point: np.ndarray, thresholds: np.ndarray,
         least this is flagged whichever way it points).
 
     """
+    from scipy.optimize import minimize
+
     if directions is None:
-        directions = fibonacci_directions()
+        directions = fibonacci_directions(4000)
     p = np.asarray(point, dtype=float)
-    per_unit = np.hstack((directions, np.cross(p, directions)))          # (k, 6)
-    needed = 1.0 / np.max(np.abs(per_unit) / thresholds, axis=1)
-    return float(needed.min()), float(needed.max())
+    thresholds = np.asarray(thresholds, dtype=float)
+
+    def needed(u):
+        u = np.atleast_2d(u)
+        u = u / np.linalg.norm(u, axis=1, keepdims=True)
+        per_unit = np.hstack((u, np.cross(p, u)))
+        return 1.0 / np.max(np.abs(per_unit) / thresholds, axis=1)
+
+    sampled = needed(directions)
+    start = directions[int(np.argmax(sampled))]
+    worst = minimize(lambda u: -needed(u)[0], start, method='Nelder-Mead',
+                     options={'xatol': 1e-9, 'fatol': 1e-12, 'maxiter': 2000})
+    return float(sampled.min()), float(max(sampled.max(), -worst.fun))
 
 
 def arm_points(sensor_M_links: np.ndarray, skeletons: Sequence[np.ndarray]
