@@ -34,7 +34,7 @@ matplotlib.use('Agg')
 
 from . import common  # noqa: E402
 
-PARTS = ('accuracy', 'speed')
+PARTS = ('accuracy', 'speed', 'calibration')
 
 
 def _section_header(part: str, facts: dict, seconds: float, reused: str = '') -> str:
@@ -71,6 +71,9 @@ def _run_part(part: str, out: Path, figures: Path, facts: dict, quick: bool, job
     if part == 'accuracy':
         from . import accuracy
         result = accuracy.run(out, figures, facts, quick=quick, jobs=jobs, reuse=reuse)
+    elif part == 'calibration':
+        from . import calibration
+        result = calibration.run(out, figures, facts, quick=quick, jobs=jobs)
     else:
         from . import speed
         result = speed.run(out, figures, facts, quick=quick, baseline=baseline)
@@ -124,6 +127,15 @@ def _closing(headlines: dict) -> str:
         lines.append(f'- Detection latency from push onset (offline, exact stamps): median '
                      f"{common.fmt(1e3 * lat['median'], 1)} ms, p99 "
                      f"{common.fmt(1e3 * lat['p99'], 1)} ms.")
+    calibration = headlines.get('calibration')
+    if calibration:
+        h = calibration['headline']
+        lines.append('- Identification from ±20 % prior error, '
+                     + ', '.join(f'{common.ROBOT_LABELS[robot]}: free-motion RMS '
+                                 f"{h['before_ratio'][robot]:.1f}× → "
+                                 f"{h['after_ratio'][robot]:.2f}× the exact model's in "
+                                 f"{h['seconds'][robot]:.0f} s" for robot in h['after_ratio'])
+                     + f"; goal {'met' if h['goal_met'] else 'not met'} (see Calibration).")
     speed = headlines.get('speed')
     if speed:
         for robot, h in speed['headline'].items():
