@@ -38,6 +38,7 @@
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>example-robot-data</test_depend>
   <test_depend>builtin_interfaces</test_depend>
+  <test_depend>trajectory_msgs</test_depend>
   <test_depend>rosgraph_msgs</test_depend>
 
   <export>
