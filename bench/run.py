@@ -224,8 +224,9 @@ def main(argv=None) -> int:
         for part in PARTS if args.only is None else (p for p in PARTS if p == args.only):
             _run_part(part, out, figures, facts, args.quick, jobs, args.reuse, baseline)
         saved = out / 'sections' / 'dds.md'
-        if args.only in PARTS and saved.exists():
-            dds_markdown = saved.read_text(encoding='utf-8')  # kept from the last DDS run
+        if args.only in PARTS:  # the last DDS run's section is kept
+            dds_markdown = (saved.read_text(encoding='utf-8') if saved.exists() else
+                            'Not run yet: `bash scripts/bench.sh --only dds`.\n')
         else:
             dds_markdown = _dds_section(out, figures, facts, args.quick, baseline)
             (out / 'sections').mkdir(parents=True, exist_ok=True)

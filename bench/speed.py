@@ -32,7 +32,8 @@ import pinocchio as pin
 
 from . import common
 
-PINOCCHIO_METHODS = ('sensor_wrench', 'acceleration_map', 'sensor_M_links')
+PINOCCHIO_METHODS = ('sensor_wrench', 'sensor_wrench_and_payload_map', 'acceleration_map',
+                     'sensor_M_links')
 # Where the timing push goes: (link, skeleton segment, direction); onset and duration below.
 PUSHES = {'paper': (2, 1, TABLE2_FORCES[4]), 'six_dof': (2, 1, TABLE2_FORCES[1]),
           'seven_dof': (4, 1, TABLE2_FORCES[1])}
@@ -58,11 +59,16 @@ def _timed_pass(robot: str, events, wrap: bool):
     dynamics = common.dynamics(robot)
     pipeline = Pipeline(dynamics, common.pipeline_config(robot))
     method_ns = {'free': dict.fromkeys(PINOCCHIO_METHODS, 0),
-                 'collision': dict.fromkeys(PINOCCHIO_METHODS, 0)}
+                 'collision': dict.fromkeys(PINOCCHIO_METHODS, 0),
+                 'calls': {'free': dict.fromkeys(PINOCCHIO_METHODS, 0),
+                           'collision': dict.fromkeys(PINOCCHIO_METHODS, 0)}}
     phase = ['free']
     if wrap:
+        depth = [0]
         for name in PINOCCHIO_METHODS:
-            setattr(dynamics, name, _wrapped(getattr(dynamics, name), name, method_ns, phase))
+            if hasattr(dynamics, name):  # an older tree (a baseline) may lack one
+                setattr(dynamics, name, _wrapped(getattr(dynamics, name), name, method_ns,
+                                                 phase, depth))
     times = {('free', 'wrench'): [], ('free', 'joint_state'): [],
              ('collision', 'wrench'): [], ('collision', 'joint_state'): []}
     clock = time.perf_counter_ns
@@ -84,16 +90,21 @@ def _timed_pass(robot: str, events, wrap: bool):
     return times, method_ns
 
 
-def _wrapped(method, name, totals, phase):
+def _wrapped(method, name, totals, phase, depth):
+    """Time ``method``, counting a call made from another wrapped one in the outer only."""
     clock = time.perf_counter_ns
 
     @functools.wraps(method)
     def timed(*args):
+        depth[0] += 1
         start = clock()
         try:
             return method(*args)
         finally:
-            totals[phase[0]][name] += clock() - start
+            depth[0] -= 1
+            totals['calls'][phase[0]][name] += 1
+            if depth[0] == 0:
+                totals[phase[0]][name] += clock() - start
     return timed
 
 
@@ -167,6 +178,8 @@ def _micro(robot: str, count: int) -> dict:
         'seed numpy, params unpacked once': lambda s: transform @ fast.base_wrench(flat, *s),
         'seed numpy, unpacked once, np.cross inlined':
             lambda s: transform @ inline.base_wrench(flat, *s),
+        'RobotDynamics.sensor_wrench_and_payload_map (per joint state)':
+            lambda s: dynamics.sensor_wrench_and_payload_map(*s),
         'RobotDynamics.acceleration_map (per joint state)':
             lambda s: dynamics.acceleration_map(s[0]),
         'RobotDynamics.sensor_M_links (per localized joint state)':
@@ -359,6 +372,8 @@ def core(robot: str, plan: dict) -> dict:
             'wrench': w, 'joint_state': j, 'pinocchio_share': share,
             'method_share': {k: v / max(total_wrapped, 1) for k, v in in_pin.items()},
             'per_sample_median': w['median'] + ratio * j['median'],
+            'calls_per_sample': {name: sum(ns['calls'][phase][name] for _, ns in wrapped)
+                                 / max(w['count'], 1) for name in PINOCCHIO_METHODS},
             'per_sample_p99': w['p99'] + ratio * j['p99'],
             'throughput': (1.0 - 500.0 * mean_js * 1e-6) / (w['mean'] * 1e-6)}
     return result
@@ -400,6 +415,9 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
     for robot in ROBOTS:
         results[robot] = core(robot, plan)
         micro[robot] = _micro(robot, plan['micro'])
+        for entry in results[robot].values():
+            entry['pinocchio_per_sample'] = _floor(entry['calls_per_sample'],
+                                                   micro[robot]['timings'])
         events, _ = _events(robot, plan)
         profiles[robot] = _profile(robot, events)
     before = None
@@ -419,6 +437,24 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
     return {'markdown': markdown, 'headline': headline}
 
 
+def _floor(calls_per_sample: dict, timings: dict) -> float:
+    """
+    Return the Pinocchio calls' time per wrench sample, µs: the floor of this design.
+
+    Calls per sample (as counted in the wrapped passes, a call from inside another wrapped
+    method included) times each call's median alone (the one-call timings); nested calls
+    are counted in their caller's timing, so only outer ones are summed.
+    """
+    label = {name: next((key for key in timings if key.startswith(f'RobotDynamics.{name} ')),
+                        None) for name in PINOCCHIO_METHODS}
+    outer = dict(calls_per_sample)
+    # sensor_wrench_and_payload_map calls sensor_wrench once: that one is inside its time.
+    outer['sensor_wrench'] = max(0.0, outer.get('sensor_wrench', 0.0)
+                                 - outer.get('sensor_wrench_and_payload_map', 0.0))
+    return sum(count * timings[label[name]]['median'] for name, count in outer.items()
+               if label[name] is not None)
+
+
 def _side_by_side(after: dict, before: dict, ref: str) -> str:
     """Return the goal rows: per sample and max rate, today's code and this, per DOF."""
     md = ["## Speed: the core, side by side with today's code\n",
@@ -434,19 +470,28 @@ def _side_by_side(after: dict, before: dict, ref: str) -> str:
             cells = [common.ROBOT_LABELS[robot], n, phase]
             for side in (before.get(robot), after[robot]):
                 if side is None:
-                    cells += ['–'] * 4
+                    cells += ['–'] * 5
                     continue
                 entry = side[phase]
                 cells += [common.fmt(entry['per_sample_median'], 1),
                           common.fmt(entry['per_sample_p99'], 1),
                           common.fmt(entry['wrench']['median'], 1),
+                          common.fmt(entry.get('pinocchio_per_sample', float('nan')), 1),
                           f"{entry['throughput'] / 1e3:.1f} kHz"]
             rows.append(cells)
     md.append(common.md_table(
         ['robot', 'DOF', 'phase', 'today: per sample median (µs)', 'today: p99 (µs)',
-         'today: process median (µs)', 'today: max rate, one core',
-         'now: per sample median (µs)', 'now: p99 (µs)', 'now: process median (µs)',
+         'today: process median (µs)', 'today: in Pinocchio per sample (µs)',
+         'today: max rate, one core', 'now: per sample median (µs)', 'now: p99 (µs)',
+         'now: process median (µs)', 'now: in Pinocchio per sample (µs)',
          'now: max rate, one core'], rows))
+    md.append('\n"in Pinocchio per sample": the Pinocchio-backed calls '
+              '(`RobotDynamics.sensor_wrench`, `sensor_wrench_and_payload_map`, '
+              '`acceleration_map`, `sensor_M_links`, their few lines of glue included) a '
+              'wrench sample costs: calls per sample as counted in the pass, times each '
+              "call's median alone (the one-call table below); what the core would cost with "
+              'no Python of its own around them, the floor of the calls this design makes '
+              'per joint state.')
     return '\n'.join(md) + '\n'
 
 
