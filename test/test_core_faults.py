@@ -28,21 +28,28 @@ import test_pipeline as tp
 OFFSET = np.array([0.3, -0.2, 0.15, 0.02, -0.015, 0.01])  # N and N m, a sensor's offset
 
 
-def _feed(pipelines, dynamics, motion, start, count, load_offset, tare_at=None):
+def _feed(pipelines, dynamics, motion, start, count, load_offset, tare_at=None,
+          noisy=False):
     """
     Feed ``pipelines`` in real-time order from ``start`` (s); return results and outcome.
 
     Joint states at 500 Hz, each as soon as it is stamped, and wrenches at 1 kHz (the
     robot's exact load plus ``load_offset``); a tare starts on the first pipeline at
-    ``tare_at`` (s). Returns the results of each pipeline and the tare's outcome.
+    ``tare_at`` (s). ``noisy``: the joint states carry the simulated cell's encoder and
+    velocity noise (the q̈ windows then have a realistic length). Returns the results of
+    each pipeline and the tare's outcome.
     """
     names = dynamics.description.joint_names
     results = [[] for _ in pipelines]
     outcome = None
+    rng = np.random.default_rng(11)
     for k in range(count):
         t = start + 0.001 * k
         if k % 2 == 0:
             q, dq, _ = motion(t + 0.00037)
+            if noisy:
+                q = q + rng.normal(0.0, 1e-6, len(q))
+                dq = dq + rng.normal(0.0, 2e-4, len(dq))
             for pipeline in pipelines:
                 pipeline.add_joint_state(t + 0.00037, names, q, dq)
         if tare_at is not None and abs(t - tare_at) < 1e-6:
@@ -103,7 +110,7 @@ def test_tare_during_bang_bang_motion_takes_the_settled_samples(paper_params):
     motion = _bang_bang(3, (6.0, -8.0, 10.0), 0.1)
     start, tare_at = 1.0, 1.13
     (_, untared), outcome = _feed([pipeline, reference], dynamics, motion, start, 400,
-                                  OFFSET, tare_at)
+                                  OFFSET, tare_at, noisy=True)
     assert outcome is not None and outcome[0], outcome
     error = np.abs(pipeline.bias - OFFSET)
     # What the immediate (causal) load would have put into the bias over the same
@@ -111,8 +118,8 @@ def test_tare_during_bang_bang_motion_takes_the_settled_samples(paper_params):
     immediate = [r.compensated for r in untared if r.stamp >= tare_at - 1e-9][:100]
     immediate_error = np.abs(np.mean(immediate, axis=0) - OFFSET)
     assert immediate_error[3:].max() > 0.05, 'the motion does not exercise the q̈ lag'
-    assert np.all(error[:3] < 0.1 * immediate_error[:3] + 0.005), (error, immediate_error)
-    assert np.all(error[3:] < 0.1 * immediate_error[3:] + 0.001), (error, immediate_error)
+    # The settled samples' error: the centred estimate's, about a tenth of the lag's.
+    assert np.all(error < 0.2 * immediate_error), (error, immediate_error)
 
 
 def test_setting_the_bias_replaces_it_also_to_its_current_value(paper_params):

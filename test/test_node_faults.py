@@ -507,7 +507,7 @@ def test_a_stall_s_backlog_is_flagged_unsafe_then_the_node_catches_up(tmp_path):
             feed(60.0, until=lambda: len(flags) > 1000 and not any(flags[-1000:]))
             assert not any(flags[-1000:]), 'the node never kept up:\n' + log_path.read_text()
             feed(0.5)
-            before, stale_before = len(flags), _stale(loads)
+            stale_before = _stale(loads)
             trigger.touch()
             feed(2.5)
             assert not trigger.exists(), 'the node never stalled'
@@ -518,12 +518,13 @@ def test_a_stall_s_backlog_is_flagged_unsafe_then_the_node_catches_up(tmp_path):
                 process.kill()
             process.wait()
             spinner.shutdown()
-    after = flags[before:]
     values = {entry.key: entry.value for entry in loads[-1].values}
     stale = _stale(loads) - stale_before
     # The front of the backlog waited more than 500 ms: flagged unsafe unjudged (how many
     # depends on how fast this machine lets the node catch up; at least those queued in
     # the last 300 ms of the stall).
     assert stale > 100, values
-    assert sum(after) >= stale, f'{sum(after)} true flags, {stale} stale'
+    # Every stale sample's flag is true (counted from the start: the diagnostics and the
+    # flags are not read at the same instant).
+    assert sum(flags) >= _stale(loads), f'{sum(flags)} true flags, {_stale(loads)} stale'
     assert int(values['late samples']) >= stale

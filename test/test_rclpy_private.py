@@ -4,6 +4,8 @@ What the node relies on of rclpy's private API, pinned (collision_detector.ros.r
 A Jazzy point release that changes either piece breaks these tests, not the node in the field.
 """
 
+import time
+
 from collision_detector.ros import rclpy_private
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
@@ -56,5 +58,30 @@ def test_take_returns_queued_raw_messages_in_order_then_none():
                 == [0.0, 1.0, 2.0]
             assert rclpy_private.take(subscription) is None
             node.destroy_subscription(subscription)
+        finally:
+            node.destroy_node()
+
+
+def test_take_with_arrival_gives_the_middleware_s_receipt_time():
+    with rh.ros_context(DOMAIN) as context:
+        node = Node('take_with_arrival', context=context)
+        try:
+            qos = QoSProfile(depth=10)
+            subscription = node.create_subscription(WrenchStamped, 'a', lambda _: None, qos,
+                                                    raw=True)
+            publisher = node.create_publisher(WrenchStamped, 'a', qos)
+            assert rh.wait_for(lambda: publisher.get_subscription_count() == 1, 5.0)
+            assert rclpy_private.take_with_arrival(subscription) is None
+            published = time.time()
+            publisher.publish(rh.wrench_msg(1.5, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]))
+            taken = None
+            deadline = time.monotonic() + 5.0
+            while taken is None and time.monotonic() < deadline:
+                taken = rclpy_private.take_with_arrival(subscription)
+            assert taken is not None
+            data, arrival = taken
+            assert deserialize_message(data, WrenchStamped).wrench.force.y == 2.0
+            # On the system clock (time.time()'s), between publishing and taking.
+            assert published - 1e-3 <= arrival <= time.time()
         finally:
             node.destroy_node()
