@@ -30,15 +30,21 @@ def test_parameter_overrides_are_seen_before_declaration():
             node.destroy_node()
 
 
+def _raw_loop(node, topic):
+    """Return a raw subscription and a publisher on ``topic`` of ``node``, matched."""
+    qos = QoSProfile(depth=10)
+    subscription = node.create_subscription(WrenchStamped, topic, lambda _: None, qos,
+                                            raw=True)
+    publisher = node.create_publisher(WrenchStamped, topic, qos)
+    assert rh.wait_for(lambda: publisher.get_subscription_count() == 1, 5.0)
+    return subscription, publisher
+
+
 def test_take_returns_queued_raw_messages_in_order_then_none():
     with rh.ros_context(DOMAIN) as context:
         node = Node('take', context=context)
         try:
-            qos = QoSProfile(depth=10)
-            subscription = node.create_subscription(WrenchStamped, 'w', lambda _: None, qos,
-                                                    raw=True)
-            publisher = node.create_publisher(WrenchStamped, 'w', qos)
-            assert rh.wait_for(lambda: publisher.get_subscription_count() == 1, 5.0)
+            subscription, publisher = _raw_loop(node, 'w')
             assert rclpy_private.take(subscription) is None
             for k in range(3):
                 msg = WrenchStamped()
@@ -66,11 +72,7 @@ def test_take_with_arrival_gives_the_middleware_s_receipt_time():
     with rh.ros_context(DOMAIN) as context:
         node = Node('take_with_arrival', context=context)
         try:
-            qos = QoSProfile(depth=10)
-            subscription = node.create_subscription(WrenchStamped, 'a', lambda _: None, qos,
-                                                    raw=True)
-            publisher = node.create_publisher(WrenchStamped, 'a', qos)
-            assert rh.wait_for(lambda: publisher.get_subscription_count() == 1, 5.0)
+            subscription, publisher = _raw_loop(node, 'a')
             assert rclpy_private.take_with_arrival(subscription) is None
             published = time.time()
             publisher.publish(rh.wrench_msg(1.5, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]))
