@@ -132,6 +132,7 @@ class CollisionDetectorNode(Node):
         self._headers: deque = deque(maxlen=2 * self._config.max_pending)
         self._marker = ContactMarker()
         self._diagnostics = Diagnostics()
+        self._warn_after: dict = {}  # kind of warning -> monotonic s before which it is quiet
         self._diagnostics.payload = payload_text(config.read_payload(current),
                                                  current['payload.frame'])
         self._active = False
@@ -286,7 +287,7 @@ class CollisionDetectorNode(Node):
             self._publish_settled(self.pipeline.settle())
         self._diagnostics.joint_state(problem)
         if problem is not None:
-            self.get_logger().warning(problem, throttle_duration_sec=LOG_THROTTLE)
+            self._warn('joint state', problem)
 
     def _handle_wrench(self, data: bytes):
         try:
@@ -313,8 +314,7 @@ class CollisionDetectorNode(Node):
             self._tare.finish(result.tare)
         self._diagnostics.wrench(stamp, frame_id, result.fault)
         if result.fault is not None:
-            self.get_logger().warning(f'wrench sample at {stamp:.6f} s: {result.fault}',
-                                      throttle_duration_sec=LOG_THROTTLE)
+            self._warn('wrench', f'wrench sample at {stamp:.6f} s: {result.fault}')
 
     def _stale_wrench(self, data: bytes, waited: float):
         """Flag a sample that waited ``waited`` s unsafe without judging it (catch up)."""
@@ -333,10 +333,9 @@ class CollisionDetectorNode(Node):
         lag = self._lag.sample(arrival, time.time())
         if lag > self._lag.late_after:
             stale = lag > self._lag.stale_after
-            self.get_logger().warning(
-                f'falling behind the input: a wrench sample waited {lag * 1e3:.0f} ms for its '
-                'judgement' + (' (stale: flagged unsafe unjudged)' if stale else ''),
-                throttle_duration_sec=LOG_THROTTLE)
+            self._warn('lag', f'falling behind the input: a wrench sample waited '
+                              f'{lag * 1e3:.0f} ms for its judgement'
+                       + (' (stale: flagged unsafe unjudged)' if stale else ''))
         return lag
 
     def _handle_malformed_wrench(self, error: ValueError):
@@ -352,7 +351,20 @@ class CollisionDetectorNode(Node):
         self._published = True
         fault = f'malformed wrench message: {error}'
         self._diagnostics.wrench(None, '', fault)
-        self.get_logger().warning(fault, throttle_duration_sec=LOG_THROTTLE)
+        self._warn('malformed wrench', fault)
+
+    def _warn(self, kind: str, text: str):
+        """
+        Log a warning, at most one per ``kind`` every LOG_THROTTLE s.
+
+        rclpy's own throttled call costs some hundred µs even when it prints nothing (it
+        inspects the caller's frame), more than judging a sample: called for every late or
+        faulty sample it made a node that had fallen behind fall further behind.
+        """
+        now = time.monotonic()
+        if now >= self._warn_after.get(kind, -math.inf):
+            self._warn_after[kind] = now + LOG_THROTTLE
+            self.get_logger().warning(text)
 
     # -- outputs ------------------------------------------------------------------------
 
