@@ -13,7 +13,10 @@ from collision_detector.sim.cell import Push
 from collision_detector.sim.cell import SimulatedCell
 from collision_detector.sim.cell import SURFACE_RADIUS
 from collision_detector.sim.cell import table2_pushes
+from collision_detector.sim.trajectory import faster_cycle
 from collision_detector.sim.trajectory import MotionCycle
+from collision_detector.sim.trajectory import multi_sine
+from collision_detector.sim.trajectory import peak_jerk
 import numpy as np
 import pytest
 
@@ -306,3 +309,40 @@ def test_cell_node_publishes_both_streams(monkeypatch):
     assert len(received['point']) > 100
     stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in joints}
     assert not stamps & {(m.header.stamp.sec, m.header.stamp.nanosec) for m in wrenches}
+
+
+def test_multi_sine_is_consistent_and_within_its_band_and_speed():
+    motion = multi_sine(np.linspace(-0.5, 0.5, 6), seed=2)
+    frequencies = np.asarray(motion.frequencies)
+    assert frequencies.shape == (6, 3)
+    assert np.all((frequencies >= 0.1) & (frequencies <= 0.6))
+    t = np.linspace(0.0, 12.0, 120001)
+    q, dq, ddq = motion.state(t)
+    step = t[1] - t[0]
+    # Each is the derivative of the one before (central differences).
+    np.testing.assert_allclose((q[2:] - q[:-2]) / (2 * step), dq[1:-1], atol=1e-7)
+    np.testing.assert_allclose((dq[2:] - dq[:-2]) / (2 * step), ddq[1:-1], atol=1e-6)
+    assert np.max(np.abs(dq)) <= 1.2 + 1e-12
+    assert np.max(np.abs(dq)) > 0.9  # the three sinusoids do line up now and then
+    jerk = np.diff(ddq, axis=0) / step
+    assert np.max(np.abs(jerk)) <= motion.jerk_bound()
+    np.testing.assert_allclose(q.mean(axis=0), motion.centre, atol=0.2)
+    q0, dq0, ddq0 = motion.state(3.0)
+    np.testing.assert_allclose(q0, q[30000], atol=1e-12)
+
+
+@pytest.mark.parametrize('factor', [2.0, 3.0])
+def test_faster_cycle_scales_accelerations_and_jerk_and_still_reaches_its_targets(factor):
+    seed = MotionCycle()
+    fast = faster_cycle(factor)
+    np.testing.assert_allclose(fast.accelerations, factor * np.asarray(seed.accelerations))
+    assert fast.move_duration < seed.move_duration
+    t = np.linspace(0.0, fast.period, 200001)
+    q, dq, ddq = fast.state(t)
+    np.testing.assert_allclose(np.max(np.abs(ddq), axis=0), fast.accelerations, rtol=1e-3)
+    jerk = np.diff(ddq, axis=0) / (t[1] - t[0])
+    assert np.max(np.abs(jerk)) == pytest.approx(peak_jerk(fast), rel=1e-3)
+    assert peak_jerk(fast) == pytest.approx(factor * peak_jerk(seed))
+    hold = int(np.searchsorted(t, fast.move_duration + 0.5 * fast.hold))
+    np.testing.assert_allclose(q[hold], fast.targets, atol=1e-12)
+    np.testing.assert_allclose(dq[hold], 0.0, atol=1e-12)
