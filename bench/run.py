@@ -34,7 +34,7 @@ matplotlib.use('Agg')
 
 from . import common  # noqa: E402
 
-PARTS = ('accuracy', 'speed', 'calibration')
+PARTS = ('accuracy', 'speed', 'calibration', 'estimation')
 
 
 def _section_header(part: str, facts: dict, seconds: float, reused: str = '') -> str:
@@ -74,6 +74,9 @@ def _run_part(part: str, out: Path, figures: Path, facts: dict, quick: bool, job
     elif part == 'calibration':
         from . import calibration
         result = calibration.run(out, figures, facts, quick=quick, jobs=jobs)
+    elif part == 'estimation':
+        from . import estimation
+        result = estimation.run(out, figures, facts, quick=quick)
     else:
         from . import speed
         result = speed.run(out, figures, facts, quick=quick, baseline=baseline)
@@ -150,6 +153,21 @@ def _closing(headlines: dict) -> str:
                 f"sustained on one core: {h['free']['throughput'] / 1e3:.1f} kHz free, "
                 f"{h['collision']['throughput'] / 1e3:.1f} kHz colliding; numpy seed "
                 f"recursion {h['seed_ratio']:.1f}× Pinocchio's time per compensation.")
+    estimation = headlines.get('estimation')
+    if estimation:
+        h = estimation['headline']
+        for key, figures in h['published'].items():
+            robot, motion = key.split('/')
+            f_rms, _, m_rms, _ = figures['published']
+            lines.append(
+                f'- Published compensated wrench, {common.ROBOT_LABELS[robot]}, {motion}: RMS '
+                f'{common.fmt(f_rms, 3)} N / {common.fmt(m_rms, 4)} N·m (worst axis, sensor '
+                f"noise included); {figures['events']} false events in "
+                f"{figures['seconds']:.0f} s.")
+        for magnitude, (median, worst, missed) in h['latency'].items():
+            lines.append(f'- {magnitude} N push (20 ms rise): latency median '
+                         f'{common.fmt(median, 1)} ms, max {common.fmt(worst, 1)} ms, '
+                         f'{missed} missed.')
     lines.append('- p99 end-to-end latency at 1 kHz and the highest sustained rate over DDS: '
                  'see "Node over DDS".')
     return '\n'.join(lines) + '\n'

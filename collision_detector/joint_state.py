@@ -113,6 +113,9 @@ class KinematicState:
         (n,) rad, rad/s, rad/s^2.
     ddq_uncertainty : numpy.ndarray
         (n,) bound on the error of ``ddq``, rad/s^2.
+    ddq_noise : numpy.ndarray or None
+        (n,) 1σ of the noise in ``ddq``, rad/s^2, independent between joints; the bound
+        holds 3σ of it (the rest bounds the motion's part).
 
     """
 
@@ -120,6 +123,7 @@ class KinematicState:
     dq: np.ndarray
     ddq: np.ndarray
     ddq_uncertainty: np.ndarray
+    ddq_noise: Optional[np.ndarray] = None
 
 
 def fit_weights(offsets: np.ndarray, order: int) -> np.ndarray:
@@ -547,9 +551,10 @@ class JointStateBuffer:
         offsets = velocities.stamps[-count:] - self.latest_stamp
         weights, gain, norm = self._weights(offsets, windows.causal_order)
         fitted = weights[:2] @ velocities.values[-count:]
-        bound = self.config.max_jerk * gain + 3.0 * norm * self._noise
+        noise = norm * self._noise
+        bound = self.config.max_jerk * gain + 3.0 * noise
         return KinematicState(q=self._positions.values[-1].copy(), dq=fitted[0],
-                              ddq=fitted[1], ddq_uncertainty=bound), None
+                              ddq=fitted[1], ddq_uncertainty=bound, ddq_noise=noise), None
 
     def state_at(self, stamp: float, centred: bool = False):
         """
@@ -590,14 +595,15 @@ class JointStateBuffer:
         if age >= 0.0:
             return KinematicState(q=state.q + state.dq * age + 0.5 * ddq * age * age,
                                   dq=state.dq + ddq * age, ddq=ddq,
-                                  ddq_uncertainty=uncertainty), None
+                                  ddq_uncertainty=uncertainty,
+                                  ddq_noise=state.ddq_noise), None
         v_stamps = self._velocities.stamps
         if v_stamps[0] <= stamp <= v_stamps[-1]:
             dq = _interpolate(self._velocities, stamp)
         else:
             dq = state.dq + ddq * age
         return KinematicState(q=_interpolate(self._positions, stamp), dq=dq, ddq=ddq,
-                              ddq_uncertainty=uncertainty), None
+                              ddq_uncertainty=uncertainty, ddq_noise=state.ddq_noise), None
 
     def covers(self, stamp: float) -> bool:
         """Whether the joint states reach the look-ahead past ``stamp`` (s)."""
@@ -630,10 +636,10 @@ class JointStateBuffer:
         dof = len(offsets) - 3
         spread = np.sqrt(np.einsum('ij,ij->j', residual, residual) / dof) if dof else 0.0
         # The residual measures misfit as well as noise; the stream's noise is the floor.
-        uncertainty = 3.0 * norm * np.maximum(spread, self._noise)
+        noise = norm * np.maximum(spread, self._noise)
         ddq = coefficients[1]
         return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=coefficients[0],
-                              ddq=ddq, ddq_uncertainty=uncertainty), None
+                              ddq=ddq, ddq_uncertainty=3.0 * noise, ddq_noise=noise), None
 
 
 def _interpolate(series: _Series, stamp: float, ddq: Optional[np.ndarray] = None

@@ -87,6 +87,20 @@ _DRIFT_FLOOR = 1e-4
 _POSITION_STEP = 1e-6
 
 
+def _widening(sensitivity: np.ndarray, state: KinematicState) -> np.ndarray:
+    """
+    What a state's q̈ error can put on each axis of the load, N and N m.
+
+    The motion's part of the bound adds up over the joints at its worst, |B| u; the noise,
+    independent between the joints' encoders, adds in quadrature: 3 sqrt(B² σ²).
+    """
+    if state.ddq_noise is None:
+        return sensitivity @ state.ddq_uncertainty
+    noise = state.ddq_noise
+    motion = state.ddq_uncertainty - 3.0 * noise
+    return sensitivity @ motion + 3.0 * np.sqrt((sensitivity * sensitivity) @ (noise * noise))
+
+
 class LoadPredictor:
     """
     Joint states in, predicted sensor load at any wrench stamp out.
@@ -214,9 +228,8 @@ class LoadPredictor:
                  sensitivity: np.ndarray) -> Prediction:
         load, payload_map = self.dynamics.sensor_wrench_and_payload_map(state.q, state.dq,
                                                                         state.ddq)
-        return Prediction(stamp=stamp, load=load.copy(),
-                          widening=sensitivity @ state.ddq_uncertainty, q=state.q,
-                          payload_map=payload_map)
+        return Prediction(stamp=stamp, load=load.copy(), widening=_widening(sensitivity, state),
+                          q=state.q, payload_map=payload_map)
 
     def _settle_up_to(self, horizon: float):
         """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
