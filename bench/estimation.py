@@ -32,12 +32,12 @@ WARM_UP = 0.3  # s of each run left out (the noise estimate and the first window
 
 
 def _motion(robot: str):
-    """The multi-sine motion (three sinusoids per joint, 0.1-0.6 Hz, up to 1.2 rad/s)."""
+    """Return the multi-sine motion (three sinusoids per joint, 0.1-0.6 Hz, 1.2 rad/s)."""
     return multi_sine(np.zeros(common.dynamics(robot).n), seed=1)
 
 
 def _slope_at(stamps, values, t, lo, hi, order):
-    """Value and slope at t of a polynomial fit to the samples with stamps in [lo, hi]."""
+    """Return value and slope at t of a polynomial fit to the samples in [lo, hi] (s)."""
     inside = slice(int(stamps.searchsorted(lo - 1e-9)),
                    int(stamps.searchsorted(hi + 1e-9, side='right')))
     weights = fit_weights(stamps[inside] - t, order)
@@ -46,7 +46,7 @@ def _slope_at(stamps, values, t, lo, hi, order):
 
 def _bound_before(stamps, values, t, window=0.02, gain=2.0):
     """
-    The earlier code's causal bound on the worst joint at its newest sample, rad/s^2.
+    Return the earlier code's causal bound on the worst joint at its newest sample, rad/s^2.
 
     Twice the change of the slope since the window before, 3σ of the fit, and max_jerk
     times half the window (the slope's lag).
@@ -138,12 +138,12 @@ def _run(robot: str, motion, seconds: float, rate: float = 500.0, pushes=(),
             judged.append((stamp, result))
             published.extend(result.settled)
             truth[stamp] = sample_truth.wrench
-    return dict(judged=judged, published=published, truth=truth, pipeline=pipeline,
-                joint_us=np.array(joint_times) / 1e3, wrench_us=np.array(wrench_times) / 1e3)
+    return {'judged': judged, 'published': published, 'truth': truth, 'pipeline': pipeline,
+            'joint_us': np.array(joint_times) / 1e3, 'wrench_us': np.array(wrench_times) / 1e3}
 
 
 def _published_errors(run) -> np.ndarray:
-    """Published (settled) compensated wrench minus the true external wrench, (k, 6)."""
+    """Return the published (settled) compensated wrench minus the true one, (k, 6)."""
     truth = run['truth']
     return np.array([wrench - truth[stamp] for stamp, wrench in run['published']
                      if stamp > WARM_UP])
@@ -213,8 +213,8 @@ def _published_table(quick: bool):
         published = _rms_max(_published_errors(run))
         immediate = _rms_max(_immediate_errors(run))
         events = _events(run)
-        headline[f'{robot}/{name}'] = dict(published=published, immediate=immediate,
-                                           events=events, seconds=length)
+        headline[f'{robot}/{name}'] = {'published': published, 'immediate': immediate,
+                                       'events': events, 'seconds': length}
         rows.append([common.ROBOT_LABELS[robot], name, f'{length:.0f}', f'{jerk:.1f}',
                      f'{common.fmt(published[0], 3)} / {common.fmt(published[1], 2)}',
                      f'{common.fmt(published[2], 4)} / {common.fmt(published[3], 3)}',
@@ -230,8 +230,8 @@ def _published_table(quick: bool):
 def _latency_table(quick: bool):
     dynamics = common.dynamics('paper')
     cycle = MotionCycle()
-    onsets = (0.75, 1.5, 2.6) if quick else (0.5, 0.75, 1.5, 2.0, 2.6, 3.0, 3.9, 5.0, 6.0,
-                                              8.4)
+    onsets = (0.75, 1.5, 2.6) if quick else (
+        0.5, 0.75, 1.5, 2.0, 2.6, 3.0, 3.9, 5.0, 6.0, 8.4)
     rows, headline = [], {}
     for magnitude in (100.0, 20.0, 1.0):
         pushes = [surface_push(dynamics, cycle, 2 + (k % 2), 1, 0.5, (0.3, 0.8, -0.5), onset,
@@ -265,9 +265,9 @@ def _rates_table(quick: bool):
         median_threshold = np.median([result.thresholds for stamp, result in run['judged']
                                       if stamp > WARM_UP and result.thresholds is not None],
                                      axis=0)
-        headline[f'{rate:.0f}'] = dict(lookahead=windows.lookahead,
-                                       latency_max=common.finite_max(latency),
-                                       events=_events(run, pushes))
+        headline[f'{rate:.0f}'] = {'lookahead': windows.lookahead,
+                                   'latency_max': common.finite_max(latency),
+                                   'events': _events(run, pushes)}
         rows.append([f'{rate:.0f} Hz', f'{windows.causal_samples} (order '
                      f'{windows.causal_order})', common.fmt(windows.causal_bound, 3),
                      f'{1e3 * windows.lookahead:.0f}',
@@ -287,8 +287,8 @@ def _cost_table(quick: bool):
         joint, wrench = run['joint_us'], run['wrench_us']
         # Per 1 kHz wrench sample: its own processing plus half a 500 Hz joint state.
         per_sample = np.median(wrench) + 0.5 * np.median(joint)
-        headline[robot] = dict(joint_state=float(np.median(joint)),
-                               per_sample=float(per_sample))
+        headline[robot] = {'joint_state': float(np.median(joint)),
+                           'per_sample': float(per_sample)}
         rows.append([common.ROBOT_LABELS[robot], common.fmt(float(np.median(joint)), 0),
                      common.fmt(common.percentile(joint, 99), 0),
                      common.fmt(float(np.median(wrench)), 0),
@@ -313,23 +313,23 @@ def run(out, figures, facts, quick: bool = False) -> dict:
         'of the worst axis.\n',
         '### The q̈ estimators: compensation error alone, multi-sine motion\n',
         'At every joint-state stamp: the load at the estimated state minus the load at the '
-        'true state (no sensor noise in it). "Before": the earlier code\'s least-squares '
+        "true state (no sensor noise in it). 'Before': the earlier code's least-squares "
         'slopes (causal over the newest 20 ms, centred over ±10 ms); "derived": the windows '
-        'chosen from the stream\'s measured rate and noise.\n',
+        "chosen from the stream's measured rate and noise.\n",
         estimators,
         '\n### The published compensated wrench\n',
-        '`~/compensated_wrench` is the settled stage\'s: minus the true external wrench '
-        '(zero here: no contact), sensor noise included. The issue\'s goal on the '
+        "`~/compensated_wrench` is the settled stage's: minus the true external wrench "
+        "(zero here: no contact), sensor noise included. The issue's goal on the "
         'multi-sine motion: RMS ≤ 0.06 N and ≤ 0.012 N·m. "immediate": the causal '
         'compensation the immediate check judges. `max_jerk`: the jerk bound configured for '
-        'the motion (the faster cycles\' peak jerk is 2 a / blend, 2x and 3x the seed\'s '
-        '17.5 rad/s³). False events at the seed\'s thresholds (0.4923 N, 0.05 N·m).\n',
+        "the motion (the faster cycles' peak jerk is 2 a / blend, 2x and 3x the seed's "
+        "17.5 rad/s³). False events at the seed's thresholds (0.4923 N, 0.05 N·m).\n",
         published,
-        '\n### Detection latency, paper robot, seed\'s cycle, 500 Hz\n',
+        "\n### Detection latency, paper robot, seed's cycle, 500 Hz\n",
         'Pushes into link 2 or 3 across the cycle (moving, braking, holding), raised-cosine '
         'rise of 20 ms; latency from onset to the flag.\n',
         latency,
-        '\n### Joint-state rates, paper robot, seed\'s cycle\n',
+        "\n### Joint-state rates, paper robot, seed's cycle\n",
         'Four 20 N hits (5 ms rise) per run; the windows as derived at the end of the run.\n',
         rates,
         '\n### Cost of the estimator\n',
