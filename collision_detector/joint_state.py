@@ -49,10 +49,12 @@ class JointStateConfig:
         (positive: joint states stamped late, e.g. driver latency; negative: wrenches
         stamped late, e.g. the sensor's filter delay).
     settled_noise : float
-        rad/s^2; 1σ noise of the centred q̈ the look-ahead is chosen for: 0.003 keeps the
-        compensation noise of a UR5-class arm (|B| up to about 3 N m per rad/s^2, six
-        joints) near 0.01 N m RMS; with q̇ noise of 2e-4 rad/s the look-ahead is then 24 ms
-        at 500 Hz, 19 ms at 1 kHz.
+        rad/s^2; 1σ noise of the centred q̈ the look-ahead is chosen for. A longer window
+        is quieter but smears a step of the jerk (a corner of the acceleration profile)
+        over more of it, and the settled check judges at the nominal thresholds: 0.004
+        keeps a UR5-class arm's compensation near 0.012 N m RMS and its error at a jerk
+        corner of 5 rad/s^3 within the moment threshold; with q̇ noise of 2e-4 rad/s the
+        look-ahead is then 20 ms at 500 Hz, 16 ms at 1 kHz.
     min_side_samples : int
         Velocity samples the centred window needs on each side of its stamp (2: a quadratic
         fit over five samples, the least that leaves its residual a measure of misfit).
@@ -68,7 +70,7 @@ class JointStateConfig:
     capacity: int = 256
     max_jerk: float = 20.0
     delay: float = 0.0
-    settled_noise: float = 0.003
+    settled_noise: float = 0.004
     min_side_samples: int = 2
     max_lookahead: float = 0.04
     max_causal_samples: int = 32
@@ -515,15 +517,19 @@ class JointStateBuffer:
         self._order_cache = (names, order)
         return order
 
-    def _weights(self, offsets: np.ndarray, order: int) -> tuple:
-        """Fit weights (order + 1, m) and the slope's jerk gain (s) for a window, cached."""
-        key = (order,) + _pattern(offsets, self._windows.period)
+    def _weights(self, offsets: np.ndarray, order: int, causal: bool) -> tuple:
+        """
+        Fit weights (order + 1, m), the slope's jerk gain (s; causal only) and ‖w‖, cached.
+
+        Windows of one geometry (offsets to a thousandth of a period) share them.
+        """
+        key = (order, causal) + _pattern(offsets, self._windows.period)
         cached = self._weights_cache.get(key)
         if cached is None:
             if len(self._weights_cache) > 256:
                 self._weights_cache.clear()
             weights = fit_weights(offsets, order)
-            cached = (weights, jerk_gain(offsets, weights[1]),
+            cached = (weights, jerk_gain(offsets, weights[1]) if causal else None,
                       float(np.linalg.norm(weights[1])))
             self._weights_cache[key] = cached
         return cached
@@ -549,7 +555,7 @@ class JointStateBuffer:
             return None, 'joint-state history warming up (q̈ not yet bounded)'
         count = windows.causal_samples
         offsets = velocities.stamps[-count:] - self.latest_stamp
-        weights, gain, norm = self._weights(offsets, windows.causal_order)
+        weights, gain, norm = self._weights(offsets, windows.causal_order, causal=True)
         fitted = weights[:2] @ velocities.values[-count:]
         noise = norm * self._noise
         bound = self.config.max_jerk * gain + 3.0 * noise
@@ -629,7 +635,7 @@ class JointStateBuffer:
         if hi > len(v_stamps):
             return None, 'joint states do not reach the look-ahead past the stamp yet'
         offsets = v_stamps[lo:hi] - stamp
-        weights, _, norm = self._weights(offsets, 2)
+        weights, _, norm = self._weights(offsets, 2, causal=False)
         values = velocities.values[lo:hi]
         coefficients = weights @ values
         residual = values - np.vander(offsets, 3, increasing=True) @ coefficients

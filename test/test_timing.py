@@ -221,5 +221,5 @@ def test_the_published_wrench_is_the_settled_one_and_far_more_accurate(
     immediate_rms = np.sqrt(np.mean(immediate ** 2, axis=0))
     settled_rms = np.sqrt(np.mean(settled ** 2, axis=0))
     assert np.all(settled_rms < immediate_rms / 3.0), (settled_rms, immediate_rms)
-    # ... and within what the noise of 0.003 rad/s² per joint can put on the load.
-    assert np.all(settled_rms[:3] < 0.03) and np.all(settled_rms[3:] < 0.012), settled_rms
+    # ... and within about what a q̈ noise of 0.004 rad/s² per joint puts on the load.
+    assert np.all(settled_rms[:3] < 0.03) and np.all(settled_rms[3:] < 0.015), settled_rms
