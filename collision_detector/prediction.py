@@ -89,7 +89,7 @@ _POSITION_STEP = 1e-6
 
 def _widening(sensitivity: np.ndarray, state: KinematicState) -> np.ndarray:
     """
-    What a state's q̈ error can put on each axis of the load, N and N m.
+    Return what a state's q̈ error can put on each axis of the load, N and N m.
 
     The motion's part of the bound adds up over the joints at its worst, |B| u; the noise,
     independent between the joints' encoders, adds in quadrature: 3 sqrt(B² σ²).

@@ -28,7 +28,7 @@ WARM_UP = 0.3  # s of joint states before the first judged sample counts
 
 def _events(cell, t_end, offset=0.0, lag=0.0, stamp_late=0.0):
     """
-    The cell's events with stamps moved by ``offset`` (s), in the order they would arrive.
+    Return the cell's events, stamps moved by ``offset`` (s), in their order of arrival.
 
     Joint states arrive ``lag`` s after their time; ``stamp_late`` s is added to their
     stamps (a driver that stamps late), without changing when they arrive.
