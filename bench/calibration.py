@@ -29,9 +29,9 @@ from . import common
 
 BIAS = (0.3, -0.2, 1.5, 0.02, -0.03, 0.01)
 LEVELS = (0.01, 0.05, 0.10, 0.20)
-LENGTHS = (10.0, 30.0, 60.0, 120.0, 300.0)
-NOISES = (0.02, 0.05, 0.1, 0.2)  # σ_f, N; σ_m = σ_f / 25 N m, as the cell's default ratio
-HELD_OUT = 60.0
+LENGTHS = (10.0, 60.0, 300.0)
+NOISES = (0.02, 0.2)  # σ_f, N (0.05 is the prior-error sweep's); σ_m = σ_f / 25 N m
+HELD_OUT = 20.0
 GOAL = 1.1  # free-motion RMS within 10 % of the floor
 
 

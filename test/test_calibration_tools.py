@@ -320,3 +320,30 @@ def test_other_storage_and_cell_motion_share_one_reader(paper_params, tmp_path):
     assert all((x.compensated is None and y.compensated is None)
                or np.array_equal(x.compensated, y.compensated) for x, y in zip(a, b))
     assert isinstance(motion, ExcitationTrajectory)
+
+
+def test_extreme_value_thresholds_meet_the_rate_on_gaussian_noise():
+    """
+    White Gaussian residual: the exact onset rate at the tuned thresholds is within target.
+
+    With debounce 2 ms at 1 kHz and excess_scale 0.5 an axis starts a collision when three
+    consecutive samples exceed δ or two exceed 1.5 δ: at most fs (q(δ)^3 + q(1.5 δ)^2) onsets
+    per second, q(x) = P(|c| > x) = 2 Q(x / σ). The Gumbel fit's extrapolation must not be
+    optimistic (rate above the target), nor absurdly pessimistic.
+    """
+    from scipy.stats import norm
+    from collision_detector.thresholds import calm_statistic, decision_statistic, tune
+
+    rng = np.random.default_rng(0)
+    stamps = EPOCH + np.arange(0.0, 300.0, 1e-3)
+    sigma = np.array([0.05] * 3 + [0.002] * 3)
+    residual = rng.normal(size=(stamps.size, 6)) * sigma
+    no_widening = np.zeros_like(residual)
+    statistic = decision_statistic(stamps, residual, no_widening, 0.002, 0.5)
+    tuning = tune([(stamps, statistic, calm_statistic(residual, no_widening, 0.5))], 0.1, 1.0)
+    q = 2.0 * norm.sf(tuning.thresholds / sigma)
+    q_fast = 2.0 * norm.sf(1.5 * tuning.thresholds / sigma)
+    exact = 3600.0 * 1000.0 * np.sum(q ** 3 + q_fast ** 2)
+    assert tuning.rate == pytest.approx(0.1, rel=1e-6)
+    assert 1e-4 < exact < 0.1, exact
+    assert np.all(tuning.thresholds / sigma < 4.5)
