@@ -68,6 +68,15 @@ def held_out_rms(truth: RobotDynamics, model: RobotDynamics, bias, cycle, second
 
 def test_regressor_is_the_dynamics_load(paper_params, six_dof_params):
     """Y θ + constant load equals the dynamics' RNEA prediction, payload and sensor pose too."""
+    from conftest import REPO_ROOT
+    from collision_detector import config
+    urdf = RobotDynamics(config.read_robot_model(read_params_file(
+        REPO_ROOT / 'config' / 'panda_urdf.yaml')))
+    regressor = ident.SensorRegressor(urdf)
+    q, dq, ddq = np.random.default_rng(5).normal(0.0, 1.0, (3, 10, urdf.n))
+    np.testing.assert_allclose(
+        regressor.matrix(q, dq, ddq) @ regressor.parameters() + regressor.constant_load(),
+        [urdf.sensor_wrench(*s) for s in zip(q, dq, ddq)], atol=1e-9)
     rng = np.random.default_rng(4)
     payload = RigidBody(1.7, np.array([0.02, -0.01, 0.05]), np.diag([0.004, 0.003, 0.002]))
     for params in (paper_params, six_dof_params):
