@@ -4,7 +4,7 @@ Calibration: the model-error sweep again, with identification from a recording.
 For each robot, a prior whose link masses, centres of mass and inertias (and base part) are
 off by ±1/5/10/20 % identifies the links and the sensor bias from collision-free excitation
 of the simulated cell (random Fourier motion within limits, a sensor bias, the cell's
-noise); the detector then runs over 60 s of held-out free motion (the robot's seed-like
+noise); the detector then runs over 20 s of held-out free motion (the robot's seed-like
 cycle, other noise) with the prior and with the identified model, at the params file's
 (the seed's) thresholds: free-motion RMS of the compensated wrench the node publishes
 against its floor (the same detector with the exact model: sensor noise plus what the
@@ -97,11 +97,12 @@ def case(robot: str, level: float, length: float, sigma_f: float, seed: int) -> 
     # the node offers without identification).
     before_rms, before_fa = _free_motion(robot, prior, BIAS, held_out, HELD_OUT)
     after_rms, after_fa = _free_motion(robot, identified, fit.bias, held_out, HELD_OUT)
-    exact_rms, _ = _free_motion(robot, params, BIAS, held_out, HELD_OUT)
+    exact_rms, exact_fa = _free_motion(robot, params, BIAS, held_out, HELD_OUT)
     return {'robot': robot, 'level': level, 'length': length, 'sigma_f': sigma_f,
             'before': (before_rms / floor).tolist(), 'after': (after_rms / floor).tolist(),
             'exact': (exact_rms / floor).tolist(),
-            'before_fa': before_fa, 'after_fa': after_fa, 'seconds': seconds,
+            'before_fa': before_fa, 'after_fa': after_fa, 'exact_fa': exact_fa,
+            'seconds': seconds,
             'identified': fit.identified, 'parameters': int(fit.determined.size),
             'condition': fit.condition}
 
@@ -127,11 +128,13 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 2) -> dict:
 
     def row(r, key):
         return [common.ROBOT_LABELS[r['robot']], key(r), f"{max(r['exact']):.2f}",
+                common.fmt(r['exact_fa'], 0),
                 _ratio(r['before'], r['exact']), common.fmt(r['before_fa'], 0),
                 _ratio(r['after'], r['exact']), common.fmt(r['after_fa'], 0),
                 f"{r['identified']} / {r['parameters']}", f"{r['seconds']:.1f}"]
 
-    header = ['robot', '', 'floor / σ', 'RMS / floor before', 'false events/h before',
+    header = ['robot', '', 'floor / σ', 'false events/h, exact model',
+              'RMS / floor before', 'false events/h before',
               'RMS / floor after', 'false events/h after', 'directions identified',
               'identification, s']
     lines = ['## Calibration\n',
@@ -158,7 +161,11 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 2) -> dict:
                  f"0 false events per hour at the seed's thresholds): "
                  f"{'met' if met else 'NOT met'} on " + ', '.join(
                      f"{common.ROBOT_LABELS[r['robot']]} ({_ratio(r['after'], r['exact'])}, "
-                     f"{common.fmt(r['after_fa'], 0)}/h)" for r in goal) + '.\n')
+                     f"{common.fmt(r['after_fa'], 0)}/h; the exact model "
+                     f"{common.fmt(r['exact_fa'], 0)}/h)" for r in goal)
+                 + '. Where the exact model itself raises false events at these thresholds '
+                 "the floor is the detector's (its acceleration estimate on that motion), "
+                 'not the model: no identification removes them; tune_thresholds does.\n')
     headline = {'goal_met': met,
                 'after_ratio': {r['robot']: max(np.divide(r['after'], r['exact']))
                                 for r in goal},
