@@ -59,12 +59,18 @@ class Spinner:
     Spin nodes in background threads, one SingleThreadedExecutor per node.
 
     A node under test then serves its callbacks as it does in production (one thread),
-    whatever the test's own node is doing.
+    whatever the test's own node is doing. Each thread spins with ``spin_once`` until told
+    to stop, as the node's ``main`` does: ``shutdown`` then joins the threads *before* it
+    destroys a node or an executor, so no entity is destroyed while a wait set holds it
+    (destroying them under a spinning executor crashed rclpy in ``destroy_node``).
     """
+
+    POLL = 0.02  # s: the longest a thread waits before it sees the stop request
 
     def __init__(self, context, nodes):
         self.nodes = list(nodes)
         self.errors = []
+        self._stop = threading.Event()
         self._executors = []
         self._threads = []
         for node in self.nodes:
@@ -77,20 +83,26 @@ class Spinner:
 
     def _spin(self, executor):
         try:
-            executor.spin()
+            while not self._stop.is_set():
+                executor.spin_once(timeout_sec=self.POLL)
         except ExternalShutdownException:
             pass
         except Exception as error:  # a callback raised: the test must fail
             self.errors.append(error)
 
-    def shutdown(self):
-        """Stop the executors, join their threads, destroy the nodes; re-raise any error."""
-        for executor in self._executors:
-            executor.shutdown(timeout_sec=2.0)
+    def shutdown(self, timeout: float = 60.0):
+        """Stop and join the threads, then destroy the nodes and executors; re-raise errors."""
+        self._stop.set()
         for thread in self._threads:
-            thread.join(timeout=2.0)
+            thread.join(timeout=timeout)
+        alive = [thread for thread in self._threads if thread.is_alive()]
+        if alive:  # destroying the nodes under a running callback would crash the process
+            raise RuntimeError(f'{len(alive)} executor thread(s) still in a callback after '
+                               f'{timeout:g} s; nodes left alive')
         for node in self.nodes:
             node.destroy_node()
+        for executor in self._executors:
+            executor.shutdown(timeout_sec=0.0)
         if self.errors:
             raise self.errors[0]
 
