@@ -5,7 +5,9 @@ The information about the robot's motion arrives with the joint states (e.g. 500
 with the wrenches (1-7 kHz), so the dynamics are evaluated once per joint state and the
 result is interpolated to each wrench stamp. The load is smooth between two joint states
 (2 ms), so a straight line between them is exact to well below the sensor noise, and the
-cost per wrench sample no longer depends on the robot.
+cost per wrench sample no longer depends on the robot. The load is affine in q̈, L = b(q, q̇)
++ B(q) q̈ (:meth:`RobotDynamics.load_terms`): one evaluation per joint state gives both the
+immediate load and the widening's B.
 
 Two predictions are kept, as :mod:`joint_state` explains:
 
@@ -21,7 +23,8 @@ Two predictions are kept, as :mod:`joint_state` explains:
 
 A payload set at run time applies to the wrench samples stamped after the last one judged
 before the change: the buffered predictions are moved to the new payload at once (the load
-is linear in the payload's parameters, and each prediction keeps that linear map), and a
+is linear in the payload's parameters, and each prediction's linear map is evaluated then,
+at the state it was predicted from), and a
 sample stamped before the change, still waiting for its settled prediction, is judged with
 the payload it was measured with.
 """
@@ -52,13 +55,14 @@ class Prediction:
         (6,) threshold widening for the q̈ uncertainty, N and N m.
     q : numpy.ndarray
         (n,) joint positions, rad.
-    payload_map : numpy.ndarray
+    state : KinematicState
+        The state it was predicted from (causal for immediate, centred for settled ones).
+    payload_map : numpy.ndarray or None
         (6, 10) sensitivity of ``load`` to the payload's dynamic parameters
-        (:meth:`RobotDynamics.sensor_wrench_and_payload_map`): the load is linear in them.
+        (:meth:`RobotDynamics.sensor_wrench_and_payload_map`; the load is linear in them),
+        computed when first asked for (a payload change).
     poses : numpy.ndarray or None
         (n + 1, 4, 4) link placements in the sensor frame, computed when first asked for.
-    state : KinematicState or None
-        The causal state it was predicted from (immediate predictions only).
     sensitivity : numpy.ndarray or None
         (6, n) |B|, N and N m per rad/s^2 (immediate predictions only).
     path : tuple or None
@@ -73,9 +77,9 @@ class Prediction:
     load: np.ndarray
     widening: np.ndarray
     q: np.ndarray
-    payload_map: np.ndarray
+    state: KinematicState
+    payload_map: Optional[np.ndarray] = None
     poses: Optional[np.ndarray] = None
-    state: Optional[KinematicState] = None
     sensitivity: Optional[np.ndarray] = None
     path: Optional[tuple] = None
     drift: Optional[tuple] = None
@@ -175,7 +179,7 @@ class LoadPredictor:
         self.dynamics.set_payload(payload)
         change = self.dynamics.payload_parameters - before
         for prediction in (*self._immediate, *self._settled):
-            prediction.load = prediction.load + prediction.payload_map @ change
+            prediction.load = prediction.load + self._payload_map(prediction) @ change
         for prediction in self._immediate:
             # The held-q̈ path and the drift sensitivities are evaluated again when needed.
             prediction.path = prediction.drift = None
@@ -184,6 +188,14 @@ class LoadPredictor:
             newest.sensitivity = np.abs(self.dynamics.acceleration_map(newest.q))
         if np.isfinite(stamp) and change.any():
             self._payload_changes.append((stamp, change))
+
+    def _payload_map(self, prediction: Prediction) -> np.ndarray:
+        """Return the payload map at a prediction's state (it does not depend on the payload)."""
+        if prediction.payload_map is None:
+            state = prediction.state
+            _, prediction.payload_map = self.dynamics.sensor_wrench_and_payload_map(
+                state.q, state.dq, state.ddq)
+        return prediction.payload_map
 
     def _between(self, before: Prediction, after: Prediction, stamp: float
                  ) -> Tuple[np.ndarray, np.ndarray]:
@@ -197,8 +209,8 @@ class LoadPredictor:
                 changes.popleft()  # no sample that old can be judged any more
             for changed, change in changes:
                 if stamp <= changed:
-                    payload_map = before.payload_map + weight * (
-                        after.payload_map - before.payload_map)
+                    first = self._payload_map(before)
+                    payload_map = first + weight * (self._payload_map(after) - first)
                     load = load - payload_map @ change
         return load, before.widening + weight * (after.widening - before.widening)
 
@@ -217,19 +229,13 @@ class LoadPredictor:
         state, _ = joints.causal()
         if state is None:
             return problem
-        sensitivity = np.abs(self.dynamics.acceleration_map(state.q))
-        prediction = self._predict(stamp, state, sensitivity)
-        prediction.state, prediction.sensitivity = state, sensitivity
-        self._immediate.append(prediction)
+        bias, accel = self.dynamics.load_terms(state.q, state.dq)
+        sensitivity = np.abs(accel)
+        self._immediate.append(Prediction(
+            stamp=stamp, load=bias + accel @ state.ddq, widening=_widening(sensitivity, state),
+            q=state.q, state=state, sensitivity=sensitivity))
         self._settle_up_to(stamp - joints.lookahead + joints.tolerance)
         return problem
-
-    def _predict(self, stamp: float, state: KinematicState,
-                 sensitivity: np.ndarray) -> Prediction:
-        load, payload_map = self.dynamics.sensor_wrench_and_payload_map(state.q, state.dq,
-                                                                        state.ddq)
-        return Prediction(stamp=stamp, load=load.copy(), widening=_widening(sensitivity, state),
-                          q=state.q, payload_map=payload_map)
 
     def _settle_up_to(self, horizon: float):
         """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
@@ -239,9 +245,13 @@ class LoadPredictor:
         for stamp in stamps[start:stop]:
             state, _ = self._joints.state_at(float(stamp), centred=True)
             if state is not None:
-                # |B| of the newest joint state: it changes little over the look-ahead.
-                self._settled.append(self._predict(float(stamp), state,
-                                                   self._immediate[-1].sensitivity))
+                # |B| of the newest joint state: it changes little over the look-ahead. The
+                # load is evaluated anew: the centred q̇ differs from the causal one.
+                self._settled.append(Prediction(
+                    stamp=float(stamp),
+                    load=self.dynamics.sensor_wrench(state.q, state.dq, state.ddq),
+                    widening=_widening(self._immediate[-1].sensitivity, state), q=state.q,
+                    state=state))
 
     def immediate(self, stamp: float):
         """
@@ -362,10 +372,12 @@ class LoadPredictor:
         """
         Link placements (n + 1, 4, 4) at a wrench stamp among the settled predictions.
 
-        q is interpolated linearly between the two predictions around ``stamp`` (s), off
-        by at most |q̈| Δt² / 8 (0.1 mrad at 10 rad/s² and 100 Hz joint states), where the
-        nearest one's pose is off by up to |q̇| Δt / 2 (5 mm at 1 m/s and 100 Hz). None
-        outside them.
+        The placements at the two predictions around ``stamp`` (s), evaluated once each,
+        are interpolated linearly: off by at most |q̈| Δt² / 8 in each joint (0.1 mrad at
+        10 rad/s² and 100 Hz joint states) as an interpolated q is, plus the chord's
+        departure from the arc, r θ² / 8 for a link turning by θ between them (0.1 µm at
+        0.5 m, 1 rad/s and 500 Hz), where the nearest one's pose is off by up to
+        |q̇| Δt / 2 (5 mm at 1 m/s and 100 Hz). None outside them.
         """
         settled = self._settled
         k = 1
@@ -375,7 +387,8 @@ class LoadPredictor:
             return None
         before, after = settled[k - 1], settled[k]
         weight = (stamp - before.stamp) / (after.stamp - before.stamp)
-        return self.dynamics.sensor_M_links(before.q + weight * (after.q - before.q))
+        first = self.poses(before)
+        return first + weight * (self.poses(after) - first)
 
     def poses(self, prediction: Prediction) -> np.ndarray:
         """Link placements (n + 1, 4, 4) in the sensor frame at a prediction's stamp."""

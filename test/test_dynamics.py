@@ -12,7 +12,7 @@ import subprocess
 import sys
 import textwrap
 
-from collision_detector.model.description import description_from_params
+from collision_detector.model.description import description_from_params, RigidBody
 from collision_detector.model.dynamics import RobotDynamics
 import numpy as np
 import pytest
@@ -391,12 +391,35 @@ def test_acceleration_map_is_the_linear_part(request, robot):
         assert matrix.shape == (6, n)
         difference = dynamics.sensor_wrench(q, dq, ddq + e) - dynamics.sensor_wrench(q, dq, ddq)
         np.testing.assert_allclose(matrix @ e, difference, rtol=0.0, atol=1e-9)
+        # One evaluation per joint state serves every q̈: the seed's recursion at this one.
+        bias, accel = dynamics.load_terms(q, dq)
+        np.testing.assert_allclose(accel, matrix, rtol=0.0, atol=1e-9)
+        np.testing.assert_allclose(bias + accel @ ddq,
+                                   seed_oracle.seed_sensor_wrench(params, q, dq, ddq),
+                                   rtol=0.0, atol=1e-9)
         # Column j is the oracle's response to a unit acceleration of joint j alone.
         zero = np.zeros(n)
         at_rest = seed_oracle.seed_sensor_wrench(params, q, zero, zero)
         for j, unit in enumerate(np.eye(n)):
             column = seed_oracle.seed_sensor_wrench(params, q, zero, unit) - at_rest
             np.testing.assert_allclose(matrix[:, j], column, rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_load_terms_with_a_payload_are_the_load_and_its_payload_map(request, robot):
+    # The payload changes the weight and Ag; its share is what the payload map says.
+    params = _variant(request.getfixturevalue(robot), 'everything', seed=5)
+    dynamics, reference = _dynamics(params), _dynamics(params)
+    dynamics.set_payload(RigidBody(2.5, np.array([0.03, -0.02, 0.07]),
+                                   np.diag([6e-3, 5e-3, 4e-3])))
+    change = dynamics.payload_parameters - reference.payload_parameters
+    for q, dq, ddq in np.random.default_rng(17).uniform(-2.0, 2.0, (20, 3, dynamics.n)):
+        bias, accel = dynamics.load_terms(q, dq)
+        np.testing.assert_allclose(bias + accel @ ddq, dynamics.sensor_wrench(q, dq, ddq),
+                                   rtol=0.0, atol=1e-9)
+        load, payload_map = reference.sensor_wrench_and_payload_map(q, dq, ddq)
+        np.testing.assert_allclose(bias + accel @ ddq, load + payload_map @ change,
+                                   rtol=0.0, atol=1e-9)
 
 
 # ---------------------------------------------------------------------------------------

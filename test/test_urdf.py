@@ -180,6 +180,9 @@ def test_panda_fingers_mimic_and_held_match_pinocchios_mimic_model(followed):
                                      dict(zip(followed, dq)), dict(zip(followed, ddq)))
         np.testing.assert_allclose(dynamics.sensor_wrench(q, dq, ddq), expected,
                                    rtol=0, atol=1e-9)
+        # The split the predictor uses (held and mimic joints through the selection).
+        bias, accel = dynamics.load_terms(q, dq)
+        np.testing.assert_allclose(bias + accel @ ddq, expected, rtol=0, atol=1e-9)
     # The finger (held at zero, or followed) carries mass: the robot weighs all of it.
     assert robot.total_mass == pytest.approx(sum(
         model.inertias[j].mass for j in range(model.njoints)), abs=1e-12)

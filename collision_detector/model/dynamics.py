@@ -68,6 +68,12 @@ class RobotDynamics:
             pin.Force(weight, np.cross(base.com, weight))).vector.copy()
         self.link_inertias = tuple(self.model.inertias[j].copy() for j in self.link_joints)
         self.skeletons = robot.skeletons
+        # For load_terms: (6, 6) wrench transform whose lower-left block changes with the
+        # centre of mass, and the momentum rates stacked with the bias term.
+        self._com_to_sensor = np.zeros((6, 6))
+        self._com_to_sensor[:3, :3] = self._sensor_R_base
+        self._com_to_sensor[3:, 3:] = self._sensor_R_base
+        self._momentum_rates = np.empty((6, self.model.nv + 1))
         self.set_payload(robot.payload)
 
     def set_payload(self, payload: RigidBody):
@@ -85,6 +91,9 @@ class RobotDynamics:
         self.model.inertias[self._last] = self.link_inertias[-1] + carried
         self.payload = payload
         self.payload_parameters = np.array(carried.toDynamicParameters())
+        # The chain's weight, world axes: the rate of momentum the base supports at rest.
+        self._weight = np.concatenate((pin.computeTotalMass(self.model)
+                                       * self.model.gravity.linear, np.zeros(3)))
 
     def payload_parameters_of(self, payload: RigidBody) -> np.ndarray:
         """
@@ -140,6 +149,54 @@ class RobotDynamics:
         for child in self._roots[1:]:
             on_chain += data.liMi[child].act(data.f[child])
         return self._base_load - self.sensor_M_base.act(on_chain).vector
+
+    def load_terms(self, q: np.ndarray, dq: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Split the load at one (q, q̇) into its q̈-free part and its sensitivity to q̈.
+
+        The load is affine in q̈: ``sensor_wrench(q, dq, ddq) = bias + accel @ ddq`` for
+        every ddq, so one evaluation per joint state serves any q̈ estimate at that state,
+        and ``accel`` is :meth:`acceleration_map`. Both come from one Pinocchio call: the
+        base exerts on the chain the rate of its momentum less its weight, dh/dt - m g =
+        Ag q̈ + dAg q̇ - m g at the centre of mass (world axes); the sensor reads the
+        opposite, moved to its origin and axes.
+
+        Parameters
+        ----------
+        q, dq : numpy.ndarray
+            (n,) joint positions (rad or m), velocities (per s).
+
+        Returns
+        -------
+        bias : numpy.ndarray
+            (6,) :meth:`sensor_wrench` at q̈ = 0, N and N m, sensor frame.
+        accel : numpy.ndarray
+            (6, n) N (N m) per rad/s^2 (per m/s^2 for a prismatic joint).
+
+        """
+        if not self._direct:
+            q, dq = self._selection @ q + self._offset, self._selection @ dq
+        data, nv = self.data, self.model.nv
+        pin.computeCentroidalMapTimeVariation(self.model, data, q, dq)
+        rates = self._momentum_rates
+        if nv > 1:
+            rates[:, :nv] = data.Ag
+            rates[:, nv] = data.dAg @ dq
+        else:  # Pinocchio returns a flat (6,) for a single joint
+            rates[:, 0] = data.Ag
+            rates[:, 1] = data.dAg * dq[0]
+        rates[:, nv] -= self._weight
+        # A wrench at the centre of mass (base axes) about the sensor origin: rotated, its
+        # moment gains p x force, p the centre of mass in the sensor frame ([p]x R below).
+        transform = self._com_to_sensor
+        x, y, z = self.sensor_M_base.act(data.com[0]).tolist()
+        transform[3:, :3] = np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
+                                     ) @ self._sensor_R_base
+        on_chain = transform @ rates
+        accel = -on_chain[:, :nv]
+        if not self._direct:
+            accel = accel @ self._selection
+        return self._base_load - on_chain[:, nv], accel
 
     def sensor_wrench_and_payload_map(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
                                       ) -> Tuple[np.ndarray, np.ndarray]:
