@@ -97,10 +97,33 @@ def judge(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndarray,
         release band ±release_ratio × thresholds.
 
     """
+    excess, calm = -math.inf, True
+    # A plain loop over six floats costs less than numpy's calls on so small arrays.
+    for value, threshold, unit in zip(compensated.tolist(), thresholds.tolist(),
+                                      nominal.tolist()):
+        magnitude = abs(value)
+        beyond = (magnitude - threshold) / unit
+        if beyond > excess:
+            excess = beyond
+        if not magnitude / threshold < release_ratio:
+            calm = False
+    return excess, calm
+
+
+def judge_many(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndarray,
+               release_ratio: float) -> Tuple[list, list]:
+    """
+    Judge wrenches (k, 6) against per-axis thresholds (k, 6) at once, as :func:`judge`.
+
+    Returns
+    -------
+    (list of float, list of bool)
+        Per wrench, the excess and whether it lies inside the release band.
+
+    """
     magnitude = np.abs(compensated)
-    # Python's max over six floats costs half of numpy's reductions on so small arrays.
-    return (max(((magnitude - thresholds) / nominal).tolist()),
-            max((magnitude / thresholds).tolist()) < release_ratio)
+    return (((magnitude - thresholds) / nominal).max(axis=1).tolist(),
+            ((magnitude / thresholds).max(axis=1) < release_ratio).tolist())
 
 
 class _Stream:

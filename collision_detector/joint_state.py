@@ -293,9 +293,11 @@ class _Series:
         self._stamps = np.empty(2 * capacity)
         self._values = np.empty((2 * capacity, n))
         self._count = 0
+        self.last_stamp = -math.inf  # of the newest sample, s (read per wrench sample)
 
     def clear(self):
         self._count = 0
+        self.last_stamp = -math.inf
 
     def append(self, stamp: float, value: np.ndarray):
         if self._count == 2 * self._capacity:
@@ -307,6 +309,7 @@ class _Series:
         self._stamps[self._count] = stamp
         self._values[self._count] = value
         self._count += 1
+        self.last_stamp = float(stamp)
 
     @property
     def stamps(self) -> np.ndarray:
@@ -403,7 +406,7 @@ class JointStateBuffer:
     @property
     def latest_stamp(self) -> float:
         """Stamp of the newest joint state, s; -inf when there is none."""
-        return float(self._positions.stamps[-1]) if len(self._positions) else -math.inf
+        return self._positions.last_stamp
 
     def add(self, stamp: float, names: Sequence[str], positions: Sequence[float],
             velocities: Sequence[float] = ()) -> Optional[str]:

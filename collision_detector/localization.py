@@ -52,10 +52,13 @@ class LocalizationConfig:
     max_frames : int
         Frames kept by the projection method (bounded memory).
     estimate_period : float
-        s of sample stamps between two estimates during a contact (the first comes at
-        once). Frames are accumulated every sample; solving them costs far more than adding
-        one, and a point fixed to its link moves with the link's pose, which is applied at
-        every joint state, so 100 estimates per second bound the cost at any sensor rate.
+        s of sample stamps between two estimates during a contact; early in it also at
+        every doubling of its frames (the first at once), where each estimate still moves
+        much. Frames are accumulated every sample; solving them costs far more than adding
+        one (some 0.3-0.5 ms against a few µs), and a point fixed to its link moves with the
+        link's pose, which is applied at every joint state, so 50 estimates per second bound
+        the cost at any sensor rate (2-3 % of a core); the seed's Table 2 figures are those
+        of 100 per second.
 
     """
 
@@ -66,7 +69,7 @@ class LocalizationConfig:
     link_margin: float = 0.1
     residual_tolerance: float = 1.5
     max_frames: int = 4000
-    estimate_period: float = 0.01
+    estimate_period: float = 0.02
 
 
 @dataclass(frozen=True)

@@ -66,10 +66,17 @@ class Prediction:
     sensitivity : numpy.ndarray or None
         (6, n) |B|, N and N m per rad/s^2 (immediate predictions only).
     path : tuple or None
-        Loads at half the timeout and at the timeout along the held-q̈ motion, computed
-        when first asked for.
+        (6,) coefficients (N/s, N/s², N m likewise) of age and age² of the load along the
+        held-q̈ motion (a parabola through the load, at half the timeout and at the
+        timeout), computed when first asked for.
+    growth : numpy.ndarray or None
+        (6,) row sums of |B| (``sensitivity``), the widening's growth per rad/s³ of jerk
+        and s of age, computed when first asked for.
     drift : tuple or None
         (6, n) |∂L/∂q̇| (N s/rad) and |∂L/∂q| (N/rad), computed when first asked for.
+    twin : Prediction or None
+        The immediate prediction at the same joint state (settled predictions only): the
+        same q, so the same poses, evaluated once for both.
 
     """
 
@@ -82,7 +89,9 @@ class Prediction:
     poses: Optional[np.ndarray] = None
     sensitivity: Optional[np.ndarray] = None
     path: Optional[tuple] = None
+    growth: Optional[np.ndarray] = None
     drift: Optional[tuple] = None
+    twin: Optional['Prediction'] = None
 
 
 # Velocity drift (rad/s) from which the drift of q̇ and q is bounded too, and the position
@@ -186,6 +195,7 @@ class LoadPredictor:
         if self._immediate:
             newest = self._immediate[-1]
             newest.sensitivity = np.abs(self.dynamics.acceleration_map(newest.q))
+            newest.growth = None
         if np.isfinite(stamp) and change.any():
             self._payload_changes.append((stamp, change))
 
@@ -197,21 +207,25 @@ class LoadPredictor:
                 state.q, state.dq, state.ddq)
         return prediction.payload_map
 
-    def _between(self, before: Prediction, after: Prediction, stamp: float
-                 ) -> Tuple[np.ndarray, np.ndarray]:
-        """Load and widening on the line through two predictions, at ``stamp`` (s)."""
-        weight = (stamp - before.stamp) / (after.stamp - before.stamp)
-        load = before.load + weight * (after.load - before.load)
+    def _current_changes(self) -> deque:
+        """Return the payload changes a sample still judgeable may be stamped before."""
         changes = self._payload_changes
         if changes:
             oldest = min(p[0].stamp for p in (self._immediate, self._settled) if p)
             while changes and changes[0][0] < oldest:
                 changes.popleft()  # no sample that old can be judged any more
-            for changed, change in changes:
-                if stamp <= changed:
-                    first = self._payload_map(before)
-                    payload_map = first + weight * (self._payload_map(after) - first)
-                    load = load - payload_map @ change
+        return changes
+
+    def _between(self, before: Prediction, after: Prediction, stamp: float
+                 ) -> Tuple[np.ndarray, np.ndarray]:
+        """Load and widening on the line through two predictions, at ``stamp`` (s)."""
+        weight = (stamp - before.stamp) / (after.stamp - before.stamp)
+        load = before.load + weight * (after.load - before.load)
+        for changed, change in self._current_changes():
+            if stamp <= changed:
+                first = self._payload_map(before)
+                payload_map = first + weight * (self._payload_map(after) - first)
+                load = load - payload_map @ change
         return load, before.widening + weight * (after.widening - before.widening)
 
     @property
@@ -242,16 +256,22 @@ class LoadPredictor:
         stamps = self._joints.stamps
         start = int(np.searchsorted(stamps, self.settled_until, side='right'))
         stop = int(np.searchsorted(stamps, horizon, side='right'))
-        for stamp in stamps[start:stop]:
-            state, _ = self._joints.state_at(float(stamp), centred=True)
+        for stamp in stamps[start:stop].tolist():
+            state, _ = self._joints.state_at(stamp, centred=True)
             if state is not None:
                 # |B| of the newest joint state: it changes little over the look-ahead. The
                 # load is evaluated anew: the centred q̇ differs from the causal one.
                 self._settled.append(Prediction(
-                    stamp=float(stamp),
-                    load=self.dynamics.sensor_wrench(state.q, state.dq, state.ddq),
+                    stamp=stamp, load=self.dynamics.sensor_wrench(state.q, state.dq, state.ddq),
                     widening=_widening(self._immediate[-1].sensitivity, state), q=state.q,
-                    state=state))
+                    state=state, twin=self._immediate_at(stamp)))
+
+    def _immediate_at(self, stamp: float) -> Optional[Prediction]:
+        """Return the immediate prediction made at ``stamp`` (s), if still buffered."""
+        for prediction in reversed(self._immediate):
+            if prediction.stamp <= stamp:
+                return prediction if prediction.stamp == stamp else None
+        return None
 
     def immediate(self, stamp: float):
         """
@@ -263,20 +283,20 @@ class LoadPredictor:
             (6,) load and (6,) widening, or None and why the robot's state is unknown.
 
         """
-        if len(self._immediate) < 2:
+        immediate = self._immediate
+        if len(immediate) < 2:
             if len(self._joints.stamps):
                 return None, 'joint-state history warming up (q̈ not yet bounded)'
             return None, 'no joint states yet'
-        age = stamp - self._joints.latest_stamp
-        if age > self.config.timeout:
+        joints = self._joints
+        age = stamp - joints.latest_stamp
+        if age > joints.config.timeout:
             return None, f'joint states are {age * 1e3:.1f} ms older than the wrench'
-        immediate = self._immediate
         if stamp < immediate[0].stamp:
             return None, 'wrench is older than the buffered joint states'
         newest = immediate[-1]
         if stamp > newest.stamp:
-            age = stamp - newest.stamp
-            return self._along_path(newest, age), newest.widening + self._drift(newest, age)
+            return self._held_load(newest, stamp - newest.stamp)
         # A wrench that lags (a slow driver, a backlog) is interpolated between the two
         # predictions around it.
         k = len(immediate) - 1
@@ -289,23 +309,26 @@ class LoadPredictor:
         return (state.q + state.dq * age + 0.5 * state.ddq * age * age,
                 state.dq + state.ddq * age)
 
-    def _along_path(self, prediction: Prediction, age: float) -> np.ndarray:
+    def _held_load(self, prediction: Prediction, age: float
+                   ) -> Tuple[np.ndarray, np.ndarray]:
         """
-        Load ``age`` (s) past an immediate prediction, along the held-q̈ motion.
+        Load and widening ``age`` (s) past an immediate prediction, along the held-q̈ motion.
 
         The load along it is smooth: a parabola through three evaluations over the timeout
         (0, T/2, T) is within |L'''| T³ / 72 of it (micro-newtons for an arm's speeds).
+        The widening is held and grows by what holding q̈ misses (:meth:`_drift`).
         """
-        span = self.config.timeout
-        if prediction.path is None:
-            state, wrench = prediction.state, self.dynamics.sensor_wrench
-            prediction.path = tuple(
-                wrench(*self._held(state, a), state.ddq).copy() for a in (0.5 * span, span))
-        middle, end = prediction.path
-        x = age / span
-        # Lagrange weights on nodes 0, 1/2, 1.
-        return (prediction.load * (2.0 * x - 1.0) * (x - 1.0) + middle * 4.0 * x * (1.0 - x)
-                + end * x * (2.0 * x - 1.0))
+        path = prediction.path
+        if path is None:
+            span = self.config.timeout
+            state, wrench, load = prediction.state, self.dynamics.sensor_wrench, prediction.load
+            middle, end = (wrench(*self._held(state, a), state.ddq) for a in (0.5 * span, span))
+            # The Lagrange parabola on nodes 0, T/2, T as load + c1 a + c2 a².
+            path = prediction.path = ((4.0 * middle - 3.0 * load - end) / span,
+                                      (2.0 * (load + end) - 4.0 * middle) / (span * span))
+        first, second = path
+        return (prediction.load + (first + second * age) * age,
+                prediction.widening + self._drift(prediction, age))
 
     def _drift(self, prediction: Prediction, age: float) -> np.ndarray:
         """
@@ -316,7 +339,9 @@ class LoadPredictor:
         of q̇ reaches ``_DRIFT_FLOOR``: below, they stay under |∂L/∂q̇| × 1e-4 rad/s.
         """
         jerk = self.config.max_jerk
-        widening = prediction.sensitivity @ np.full(self.dynamics.n, jerk * age)
+        if prediction.growth is None:
+            prediction.growth = prediction.sensitivity.sum(axis=1)
+        widening = prediction.growth * (jerk * age)
         velocity_drift = 0.5 * jerk * age * age
         if velocity_drift <= _DRIFT_FLOOR:
             return widening
@@ -364,6 +389,49 @@ class LoadPredictor:
         nearest = before if stamp - before.stamp <= after.stamp - stamp else after
         return load, widening, nearest
 
+    def settled_many(self, stamps: Sequence[float]
+                     ) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """
+        Settled loads and widenings at ascending wrench stamps, as :meth:`settled` each.
+
+        The predictions they need stay buffered (:meth:`settled_poses` is asked next).
+
+        Returns
+        -------
+        tuple or None
+            (k,) bool: the stamps inside the settled predictions; (k, 6) loads and (k, 6)
+            widenings (rows outside are meaningless); None when no stamp is inside.
+
+        """
+        settled = self._settled
+        if len(settled) < 2:
+            return None
+        while len(settled) > 2 and settled[1].stamp <= stamps[0]:
+            settled.popleft()
+        times = np.array([prediction.stamp for prediction in settled])
+        stamps = np.asarray(stamps, dtype=float)
+        inside = (times[0] <= stamps) & (stamps <= times[-1])
+        if not inside.any():
+            return None
+        # The interval each stamp lies in: as :meth:`settled`, from the last prediction at
+        # or before it (the last two for the newest stamp).
+        after = np.minimum(times.searchsorted(stamps, side='right'), len(times) - 1)
+        before = after - 1
+        weight = ((stamps - times[before]) / (times[after] - times[before]))[:, None]
+        loads = np.array([prediction.load for prediction in settled])
+        widenings = np.array([prediction.widening for prediction in settled])
+        load = loads[before] + weight * (loads[after] - loads[before])
+        widening = widenings[before] + weight * (widenings[after] - widenings[before])
+        if self._current_changes():
+            maps = np.array([self._payload_map(prediction) for prediction in settled])
+            for changed, change in self._payload_changes:
+                earlier = stamps <= changed
+                if earlier.any():
+                    payload_map = maps[before] + weight[:, :, None] * (maps[after]
+                                                                       - maps[before])
+                    load[earlier] -= payload_map[earlier] @ change
+        return inside, load, widening
+
     def current_poses(self) -> Optional[np.ndarray]:
         """Link placements (n + 1, 4, 4) at the newest joint state, None before one."""
         return self.poses(self._immediate[-1]) if self._immediate else None
@@ -393,5 +461,6 @@ class LoadPredictor:
     def poses(self, prediction: Prediction) -> np.ndarray:
         """Link placements (n + 1, 4, 4) in the sensor frame at a prediction's stamp."""
         if prediction.poses is None:
-            prediction.poses = self.dynamics.sensor_M_links(prediction.q)
+            prediction.poses = (self.dynamics.sensor_M_links(prediction.q)
+                                if prediction.twin is None else self.poses(prediction.twin))
         return prediction.poses

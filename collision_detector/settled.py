@@ -14,7 +14,7 @@ from typing import Callable, Optional, Tuple
 
 import numpy as np
 
-from .detection import CollisionDetector, judge
+from .detection import CollisionDetector, judge_many
 from .localization import ContactEstimate, LocalizationConfig
 from .prediction import LoadPredictor
 
@@ -59,6 +59,8 @@ class SettledStage:
         self._localizing = False
         self._estimate: Optional[ContactEstimate] = None
         self._estimated_at = -math.inf
+        self._frames = 0  # fed to the localizer since the contact began
+        self._estimated_frames = 0  # of them, those the estimate used
         self._placed: tuple = (None, -1, None)
 
     def add(self, stamp: float, wrench: np.ndarray):
@@ -78,35 +80,54 @@ class SettledStage:
 
         """
         predictor, pending = self._predictor, self._pending
+        until = predictor.settled_until
+        if not pending or pending[0][0] > until:
+            return ()
+        batch = []
+        while pending and pending[0][0] <= until:
+            batch.append(pending.popleft())
+        stamps = [stamp for stamp, _ in batch]
+        found = predictor.settled_many(stamps)
+        if found is None:
+            return ()
+        # Numpy over the samples that settled together (as many as wrench samples come
+        # per joint state), Python only for the sequential parts.
+        inside, load, widening = found
+        compensated = np.array([wrench for _, wrench in batch]) - load - bias
+        widened = thresholds + widening
+        excesses, calms = judge_many(compensated, widened, thresholds, release_ratio)
+        detector, localizer, listener = self._detector, self.localizer, self.listener
         added = None
         published = []
-        while pending and pending[0][0] <= predictor.settled_until:
-            stamp, wrench = pending.popleft()
-            settled = predictor.settled(stamp)
-            if settled is None:
+        for k, stamp in enumerate(stamps):
+            if not inside[k]:
                 continue
-            load, widening, _ = settled
-            compensated = wrench - load - bias
-            published.append((stamp, compensated))
-            if self.listener is not None:
-                self.listener(stamp, compensated, widening)
-            excess, self.calm = judge(compensated, thresholds + widening, thresholds,
-                                      release_ratio)
-            self._detector.update_settled(stamp, excess, self.calm)
+            row, excess = compensated[k], excesses[k]
+            published.append((stamp, row))
+            if listener is not None:
+                listener(stamp, row, widening[k])
+            self.calm = calms[k]
+            detector.update_settled(stamp, excess, self.calm)
             if excess > 0.0 and not self._localizing:
                 # A contact begins: localize from its first settled frame on.
-                self.localizer.reset()
+                localizer.reset()
                 self._localizing = True
+                self._frames = 0
             if self._localizing:
                 # At the sample's own stamp: between two joint states a link moves.
-                self.localizer.add(stamp, compensated, predictor.settled_poses(stamp))
+                localizer.add(stamp, row, predictor.settled_poses(stamp))
+                self._frames += 1
                 added = stamp
-        if added is not None and (self._estimate is None or added >= self._estimated_at
+        if added is not None and (self._estimate is None
+                                  or self._frames >= 2 * self._estimated_frames
+                                  or added >= self._estimated_at
                                   + self.localizer.config.estimate_period - 1e-9):
             # At a bounded rate: the point is fixed to its link, and contact() moves it
-            # with the link at every joint state.
+            # with the link at every joint state. Early in a contact, where each estimate
+            # still changes much, at every doubling of the frames too (a handful more).
             self._estimate = self.localizer.estimate()
             self._estimated_at = added
+            self._estimated_frames = self._frames
         return tuple(published)
 
     def end_contact(self):

@@ -13,6 +13,7 @@ import math
 from collision_detector.detection import CollisionDetector
 from collision_detector.detection import DetectionConfig
 from collision_detector.detection import judge
+from collision_detector.detection import judge_many
 import numpy as np
 import pytest
 
@@ -72,6 +73,24 @@ def test_judge_is_the_seed_rule_on_random_and_boundary_wrenches():
                 [1.0, 1.0 + 1e-12, 1.0 - 1e-12])
         expected = _seed_s(wrench, config.force_threshold, config.torque_threshold)
         assert (judge(wrench, thresholds, thresholds, 0.5)[0] > 0.0) == bool(expected)
+
+
+def test_judging_many_wrenches_at_once_is_judging_each():
+    thresholds = _config().thresholds
+    rng = np.random.default_rng(2)
+    wrenches = rng.uniform(-1.5, 1.5, (500, 6)) * thresholds
+    wrenches[::2] *= 0.3  # half of them near rest, mostly inside the release band
+    widened = thresholds * rng.uniform(1.0, 2.0, (500, 6))
+    # On the release band's edge and on the (widened) threshold itself.
+    wrenches[::7, 2] = 0.5 * widened[::7, 2]
+    wrenches[::11, 4] = -widened[::11, 4]
+    excesses, calms = judge_many(wrenches, widened, thresholds, 0.5)
+    assert calms.count(True) > 20 and calms.count(False) > 20
+    for wrench, bound, excess, calm in zip(wrenches, widened, excesses, calms):
+        assert (excess, calm) == judge(wrench, bound, thresholds, 0.5)
+        # The definition: the worst axis beyond its bound, in nominal units.
+        assert excess == pytest.approx(np.max((np.abs(wrench) - bound) / thresholds), abs=1e-15)
+        assert calm == bool(np.all(np.abs(wrench) < 0.5 * bound))
 
 
 def test_judge_axis_by_axis():

@@ -148,3 +148,32 @@ def test_invalid_payload_names_the_parameter(values, name):
     with pytest.raises(ParameterError) as raised:
         config.read_payload(values, robot)
     assert raised.value.name == name
+
+
+def test_settled_loads_taken_together_are_those_taken_one_by_one():
+    """The settled stage's batch form equals the per-sample one, across a payload change."""
+    dynamics = _robot('six_dof_arm')
+    switch = 1.2003
+    cell = SimulatedCell(dynamics, _cycle(6), config=CellConfig(seed=2), payloads=[(switch, TOOL)])
+    events = list(cell.run(t_end=switch + 0.04, t_start=0.001))
+    pipelines = [Pipeline(_robot('six_dof_arm'), PipelineConfig()) for _ in range(2)]
+    for pipeline in pipelines:
+        for event in events:
+            if event[0] == 'joint_state':
+                pipeline.add_joint_state(*event[1:])
+            elif event[1] < switch + 0.005:  # later samples not judged: predictions pile up
+                if event[1] > switch and pipeline.predictor.settled_until < switch:
+                    pipeline.set_payload(TOOL)  # once: the same payload again changes nothing
+                pipeline.process(event[1], event[2])
+    batch, single = (pipeline.predictor for pipeline in pipelines)
+    stamps = np.linspace(switch - 0.008, batch.settled_until, 23)
+    assert stamps[-1] > switch + 0.01
+    inside, loads, widenings = batch.settled_many(stamps)
+    assert inside.all()
+    for stamp, load, widening in zip(stamps, loads, widenings):
+        expected_load, expected_widening, _ = single.settled(stamp)
+        np.testing.assert_allclose(load, expected_load, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(widening, expected_widening, rtol=0, atol=1e-12)
+    # The payload change is in it: samples before it are predicted without the tool.
+    before = loads[stamps < switch - 0.001]
+    assert len(before) and np.all(np.abs(before[:, 2] - loads[-1, 2]) > 10.0)
