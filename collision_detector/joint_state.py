@@ -17,7 +17,9 @@ Two estimates are offered:
 * ``centred``, at any stamp the joint states reach ``lookahead`` past: a quadratic fit of
   q̇ over a window centred on the stamp, exact while the jerk is constant across it (a
   causal fit lags a constant jerk); the look-ahead is the shortest that brings its noise
-  down to ``settled_noise``.
+  down to ``settled_noise``. Its bound is measured, not assumed: 3σ‖w‖ for the noise, and,
+  where the residual shows a step of the jerk (a corner of an acceleration ramp) standing
+  out of the noise, the slope error that step causes (:func:`step_shapes`).
 
 Past the newest joint state q̈ is held: its error grows by at most J × age.
 """
@@ -63,6 +65,13 @@ class JointStateConfig:
         may still need ``min_side_samples`` periods.
     max_causal_samples : int
         Longest causal window considered, in samples.
+    step_evidence : float
+        Residual component along a jerk step's shape, in σ of the noise, from which the
+        centred bound takes the step as real (:func:`step_shapes`). On smooth motion the
+        largest of a window's components (about two per sample, strongly correlated)
+        exceeds 4σ on about one stamp in a thousand per joint; a step below it errs by less
+        than 4σ times the shape's gain (at 500 Hz, σ 2e-4 rad/s: 0.06 rad/s², against the
+        noise bound's 0.012).
 
     """
 
@@ -74,6 +83,7 @@ class JointStateConfig:
     min_side_samples: int = 2
     max_lookahead: float = 0.04
     max_causal_samples: int = 32
+    step_evidence: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -187,6 +197,66 @@ def jerk_gain(offsets: np.ndarray, weights: np.ndarray) -> float:
     future = offsets > 0.0
     return (_kernel_side(offsets[past], weights[past])
             + _kernel_side(-offsets[future], weights[future]))
+
+
+def step_shapes(offsets: np.ndarray, slope: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Give the residual shapes of jerk steps in a window and the q̈ error each step causes.
+
+    A quadratic fit of q̇ is exact while the jerk is constant; a step ΔJ of the jerk at t0
+    (the corner of an acceleration ramp) adds ½ΔJ (t - t0)₊² to q̇. Everything is linear in
+    ΔJ: the slope errs by ΔJ g(t0), g = Σ w_i ½(τ_i - t0)₊² - (-t0)₊ (w the estimate's
+    slope weights), and the residual of a quadratic fit over the window gains ΔJ u(t0), u
+    the part of the samples ½(τ_i - t0)₊² that no quadratic explains. Projected on the unit
+    shape û = u / ‖u‖, the residual r measures ΔJ ‖u‖ (noise σ), so the q̈ error of a step
+    at t0 that explains it is (g / ‖u‖) (û · r): the gain g / ‖u‖ converts the misfit into
+    the q̈ error, and the error at a real step of evidence S = û · r is within
+    |g / ‖u‖| (|S| + 3σ) plus the estimate's own 3σ‖w‖ (independent of S when the fit is
+    the estimate's own, û being orthogonal to the quadratics and w among them).
+
+    The step times t0 taken are the samples' interior times, the midpoints between them and
+    the stamp itself: the largest |g / ‖u‖ (û · v)| over them is at least the q̈ error of a
+    single step anywhere in the estimate's window (a step at one of them gives it exactly;
+    tested over a fine grid of t0). A constant snap (q̇ cubic, the steps spread evenly)
+    is covered too, overstated about 1.6 times.
+
+    What the noise hides: the gain is largest for a step at the stamp, about 3.9 ‖w‖ for a
+    centred window (any length), so a step whose q̈ error is k times the estimate's 1σ
+    noise stands only k / 3.9 σ out of the residual's noise. The same steps seen against a
+    quadratic pinned by more of the past (``slope`` zero on the older samples) stand out
+    twice as far (gain 0.07/h instead of 0.14/h for ±10 samples and ten more before).
+
+    Parameters
+    ----------
+    offsets : numpy.ndarray
+        (m,) sample times relative to the stamp, s (m > 3), of the window the quadratic
+        is fitted over.
+    slope : numpy.ndarray
+        (m,) the estimate's slope weights on those samples (zero on samples it does not
+        use); the steps are taken inside the span of the samples it uses.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        (k, m) unit shapes û and (k,) gains g / ‖u‖ (1/s), one per step time.
+
+    """
+    inside = offsets[slope != 0.0]
+    ordered = np.sort(inside)
+    times = np.concatenate((ordered[1:-1], 0.5 * (ordered[:-1] + ordered[1:]), [0.0]))
+    times = times[(times > ordered[0]) & (times < ordered[-1])]
+    samples = 0.5 * np.maximum(offsets[None, :] - times[:, None], 0.0) ** 2
+    errors = samples @ slope - np.maximum(-times, 0.0)
+    # What no quadratic explains, from the shorter side of the step (½(τ - t0)₊² and
+    # -½(t0 - τ)₊² differ by a quadratic) and an orthonormal basis of the quadratics: no
+    # cancellation for steps near the window's ends.
+    shorter = np.where(times[:, None] < 0.0,
+                       -0.5 * np.maximum(times[:, None] - offsets[None, :], 0.0) ** 2, samples)
+    basis = np.linalg.qr(np.vander(offsets / np.max(np.abs(offsets)), 3, increasing=True))[0]
+    unexplained = shorter - (shorter @ basis) @ basis.T
+    size = np.linalg.norm(unexplained, axis=1)
+    keep = size > 1e-12 * np.max(size)
+    return unexplained[keep] / size[keep, None], errors[keep] / size[keep]
 
 
 @functools.lru_cache(maxsize=None)
@@ -522,7 +592,10 @@ class JointStateBuffer:
 
     def _weights(self, offsets: np.ndarray, order: int, causal: bool) -> tuple:
         """
-        Fit weights (order + 1, m), the slope's jerk gain (s; causal only) and ‖w‖, cached.
+        Return fit weights, the slope's jerk gain or step shapes, and ‖w‖; cached.
+
+        The weights are (order + 1, m); the second item is the causal slope's jerk gain (s)
+        or, centred, its jerk steps' shapes and gains (:func:`step_shapes`).
 
         Windows of one geometry (offsets to a thousandth of a period) share them.
         """
@@ -532,8 +605,19 @@ class JointStateBuffer:
             if len(self._weights_cache) > 256:
                 self._weights_cache.clear()
             weights = fit_weights(offsets, order)
-            cached = (weights, jerk_gain(offsets, weights[1]) if causal else None,
-                      float(np.linalg.norm(weights[1])))
+            cached = (weights, jerk_gain(offsets, weights[1]) if causal
+                      else step_shapes(offsets, weights[1]), float(np.linalg.norm(weights[1])))
+            self._weights_cache[key] = cached
+        return cached
+
+    def _history_shapes(self, offsets: np.ndarray, older: int, slope: np.ndarray) -> tuple:
+        """Step shapes over a window ``older`` samples longer than the estimate's; cached."""
+        key = ('history', older) + _pattern(offsets, self._windows.period)
+        cached = self._weights_cache.get(key)
+        if cached is None:
+            if len(self._weights_cache) > 256:
+                self._weights_cache.clear()
+            cached = step_shapes(offsets, np.concatenate((np.zeros(older), slope)))
             self._weights_cache[key] = cached
         return cached
 
@@ -638,17 +722,66 @@ class JointStateBuffer:
         if hi > len(v_stamps):
             return None, 'joint states do not reach the look-ahead past the stamp yet'
         offsets = v_stamps[lo:hi] - stamp
-        weights, _, norm = self._weights(offsets, 2, causal=False)
+        weights, (shapes, gains), norm = self._weights(offsets, 2, causal=False)
         values = velocities.values[lo:hi]
         coefficients = weights @ values
         residual = values - np.vander(offsets, 3, increasing=True) @ coefficients
-        dof = len(offsets) - 3
-        spread = np.sqrt(np.einsum('ij,ij->j', residual, residual) / dof) if dof else 0.0
-        # The residual measures misfit as well as noise; the stream's noise is the floor.
-        noise = norm * np.maximum(spread, self._noise)
+        # The residual along each jerk step's shape: the evidence of a step there.
+        evidence = shapes @ residual
+        # The spread of what the likeliest step leaves measures the noise; the stream's
+        # noise is the floor.
+        left = np.einsum('ij,ij->j', residual, residual) - np.max(evidence * evidence, axis=0)
+        dof = len(offsets) - 4
+        spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0
+        sigma = np.maximum(spread, self._noise)
+        noise = norm * sigma
+        level = self.config.step_evidence
+        bound = np.maximum(3.0 * noise, _step_bound(gains, evidence, sigma, norm, level, True))
+        start = max(int(v_stamps.searchsorted(stamp - 2.0 * lookahead - slack)), 0)
+        if start < lo:
+            # The same steps against a quadratic pinned by a look-ahead more of the past:
+            # twice the evidence for a step at the stamp.
+            offsets = v_stamps[start:hi] - stamp
+            shapes, gains = self._history_shapes(offsets, lo - start, weights[1])
+            evidence = shapes @ velocities.values[start:hi]
+            bound = np.maximum(bound, _step_bound(gains, evidence, sigma, norm, level, False))
         ddq = coefficients[1]
         return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=coefficients[0],
-                              ddq=ddq, ddq_uncertainty=3.0 * noise, ddq_noise=noise), None
+                              ddq=ddq, ddq_uncertainty=bound, ddq_noise=noise), None
+
+
+def _step_bound(gains: np.ndarray, evidence: np.ndarray, sigma: np.ndarray, norm: float,
+                level: float, independent: bool) -> np.ndarray:
+    """
+    Bound the q̈ error of the jerk steps that stand out of the noise, rad/s^2.
+
+    Parameters
+    ----------
+    gains : numpy.ndarray
+        (k,) the steps' gains g / ‖u‖ (:func:`step_shapes`), 1/s.
+    evidence : numpy.ndarray
+        (k, n) the residual along each step's shape, per joint, rad/s.
+    sigma : numpy.ndarray
+        (n,) noise of one q̇ sample, rad/s.
+    norm : float
+        ‖w‖ of the estimate's slope, 1/s.
+    level : float
+        Evidence, in σ, from which a step is taken as real.
+    independent : bool
+        The evidence comes from the estimate's own fit (its noise independent of the
+        estimate's): the two 3σ add in quadrature, else in full.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) per joint: the largest |g / ‖u‖| |S| + 3σ (noise of both) over the steps of
+        evidence |S| > level σ; 0 where there is none.
+
+    """
+    gains = np.abs(gains)[:, None]
+    both = np.sqrt(gains * gains + norm * norm) if independent else gains + norm
+    steps = gains * np.abs(evidence) + 3.0 * sigma * both
+    return np.max(np.where(np.abs(evidence) > level * sigma, steps, 0.0), axis=0)
 
 
 def _interpolate(series: _Series, stamp: float, ddq: Optional[np.ndarray] = None

@@ -15,7 +15,9 @@ from collision_detector.joint_state import fit_weights
 from collision_detector.joint_state import jerk_gain
 from collision_detector.joint_state import JointStateBuffer
 from collision_detector.joint_state import JointStateConfig
+from collision_detector.joint_state import step_shapes
 from collision_detector.joint_state import velocity_noise
+from collision_detector.sim.trajectory import faster_cycle
 import numpy as np
 import pytest
 
@@ -269,6 +271,88 @@ def test_centred_estimate_is_exact_for_a_constant_jerk_and_its_noise_matches_the
     measured = np.std(errors, axis=0)
     assert np.all(measured < 1.3 * theory) and np.all(measured > theory / 1.3)
     assert np.all(np.abs(np.mean(errors, axis=0)) < 0.2 * theory)
+    # Smooth motion: the bound is the noise's 3σ‖w‖, but where noise alone mimics a jerk
+    # step (3σ of evidence, scanned over the window's step times).
+    bounds = np.array([buffer.state_at(float(t), centred=True)[0].ddq_uncertainty
+                       for t in stamps[40:-40]]) / (3.0 * theory)
+    assert np.all(np.abs(np.median(bounds, axis=0) - 1.0) < 0.15)
+    assert np.all(np.mean(bounds > 1.5, axis=0) < 0.06)
+
+
+_REGULAR = H * np.arange(-10.0, 11.0)
+# Stamps jittered by up to a fifth of a period, one sample dropped, the stamp on a sample.
+_JITTERED = np.delete(np.where(np.arange(21) == 10, 0.0, _REGULAR + H * np.random.default_rng(
+    3).uniform(-0.2, 0.2, 21)), 13)
+
+
+@pytest.mark.parametrize('offsets, used', [
+    (_REGULAR, slice(None)), (H * np.arange(-9.5, 10.0), slice(None)),
+    (_JITTERED, slice(None)),
+    (H * np.arange(-20.0, 11.0), slice(10, None))])
+def test_jerk_step_shapes_cover_the_error_of_a_step_anywhere_in_the_window(offsets, used):
+    # q̇ = ½ (t - t0)₊² (a unit step of the jerk at t0; the quadratic part is fitted
+    # exactly): the centred slope errs by w·v - (-t0)₊, and the largest single-step
+    # explanation of the residual must reach it wherever t0 lies. Last case: the steps
+    # seen over a look-ahead more of the past than the estimate's window.
+    slope = np.zeros(offsets.size)
+    slope[used] = fit_weights(offsets[used], 2)[1]
+    shapes, gains = step_shapes(offsets, slope)
+    np.testing.assert_allclose(shapes @ np.vander(offsets, 3, increasing=True), 0.0,
+                               atol=1e-13)
+    inside = offsets[used]
+    covered = []
+    for t0 in np.linspace(inside.min(), inside.max(), 1601):
+        samples = 0.5 * np.maximum(offsets - t0, 0.0) ** 2
+        error = slope @ samples - max(-t0, 0.0)
+        explained = np.max(np.abs(gains * (shapes @ samples)))
+        assert explained >= abs(error) * (1.0 - 1e-9) - 1e-15
+        covered.append(explained / abs(error) if abs(error) > 1e-12 else 1.0)
+    assert min(covered) < 1.0 + 1e-6  # attained: not a loose bound
+    # A constant snap (q̇ cubic) is covered as well.
+    cubic = offsets ** 3 / 6.0
+    assert np.max(np.abs(gains * (shapes @ cubic))) >= abs(slope @ cubic)
+
+
+def _ramps_run(velocity_noise_, config, seed=1, velocities=True):
+    """Run the seed's cycle at 3x (ramps of 50 ms, jerk up to 52 rad/s^3); errors, bounds."""
+    cycle = faster_cycle(3.0)
+    rng = np.random.default_rng(seed)
+    buffer = JointStateBuffer(NAMES, config)
+    stamps = T0 + H * np.arange(int(cycle.period / H) + 40)
+    for t in stamps:
+        q, dq, _ = cycle.state(t - T0)
+        noisy = dq + velocity_noise_ * rng.standard_normal(3)
+        assert buffer.add(t, NAMES, q, noisy if velocities else ()) is None
+    truth, states = [], []
+    for t in stamps[60:-30]:
+        state, reason = buffer.state_at(float(t), centred=True)
+        assert reason is None
+        truth.append(cycle.state(t - T0)[2])
+        states.append(state)
+    errors = np.abs(np.array([s.ddq for s in states]) - np.array(truth))
+    return errors, np.array([s.ddq_uncertainty for s in states])
+
+
+@pytest.mark.parametrize('side, velocities', [(2, True), (10, True), (10, False)])
+def test_centred_bound_holds_at_every_stamp_through_acceleration_ramps(side, velocities):
+    # Exact q̇ (or positions), so the bound is all systematic: a jerk step at every ramp
+    # corner errs by up to 0.2 rad/s² over ±20 ms, and the bound must cover it at every
+    # stamp (the oracle: the cycle's analytic q̈) while staying tight.
+    config = JointStateConfig(capacity=4096, min_side_samples=side)
+    errors, bounds = _ramps_run(0.0, config, velocities=velocities)
+    assert errors.max() > (0.15 if side == 10 else 0.03)
+    assert np.all(errors <= bounds + 1e-9)
+    assert np.max(errors / (bounds + 1e-12)) > 0.75
+
+
+def test_centred_bound_through_acceleration_ramps_with_encoder_noise():
+    # σ 2e-4 rad/s: at 3σ of evidence a step is taken as real; one too faint errs by less
+    # than the evidence allows, so the bound is exceeded rarely and by little (the earlier
+    # bound, noise only: at 60 % of the stamps near a corner, up to 7 times).
+    errors, bounds = _ramps_run(2e-4, JointStateConfig(capacity=4096))
+    ratio = errors / bounds
+    assert np.mean(ratio > 1.0) < 0.005
+    assert ratio.max() < 2.0
 
 
 def test_causal_estimate_waits_for_the_noise_estimate_and_its_window():
