@@ -65,8 +65,8 @@ class Prediction:
         (n + 1, 4, 4) link placements in the sensor frame, computed when first asked for.
     sensitivity : numpy.ndarray or None
         (6, n) |B|, N and N m per rad/s^2 (immediate predictions only).
-    path : tuple or None
-        (6,) coefficients (N/s, N/s², N m likewise) of age and age² of the load along the
+    path : numpy.ndarray or None
+        (2, 6) coefficients (N/s, N/s², N m likewise) of age and age² of the load along the
         held-q̈ motion (a parabola through the load, at half the timeout and at the
         timeout), computed when first asked for.
     growth : numpy.ndarray or None
@@ -88,7 +88,7 @@ class Prediction:
     payload_map: Optional[np.ndarray] = None
     poses: Optional[np.ndarray] = None
     sensitivity: Optional[np.ndarray] = None
-    path: Optional[tuple] = None
+    path: Optional[np.ndarray] = None
     growth: Optional[np.ndarray] = None
     drift: Optional[tuple] = None
     twin: Optional['Prediction'] = None
@@ -304,9 +304,9 @@ class LoadPredictor:
             k -= 1
         return self._between(immediate[k - 1], immediate[k], stamp)
 
-    def _held(self, state: KinematicState, age: float) -> Tuple[np.ndarray, np.ndarray]:
-        """Return q and q̇ ``age`` (s) past a state, along the motion that holds its q̈."""
-        return (state.q + state.dq * age + 0.5 * state.ddq * age * age,
+    def _held(self, state: KinematicState, age) -> Tuple[np.ndarray, np.ndarray]:
+        """Return q and q̇ ``age`` (s; or (k, 1) ages) past a state, holding its q̈."""
+        return (state.q + age * (state.dq + (0.5 * age) * state.ddq),
                 state.dq + state.ddq * age)
 
     def _held_load(self, prediction: Prediction, age: float
@@ -321,11 +321,16 @@ class LoadPredictor:
         path = prediction.path
         if path is None:
             span = self.config.timeout
-            state, wrench, load = prediction.state, self.dynamics.sensor_wrench, prediction.load
-            middle, end = (wrench(*self._held(state, a), state.ddq) for a in (0.5 * span, span))
+            state, wrench = prediction.state, self.dynamics.sensor_wrench
+            ddq = state.ddq
+            ages = np.array(((0.5 * span,), (span,)))
+            positions, velocities = self._held(state, ages)
+            nodes = np.array((prediction.load, wrench(positions[0], velocities[0], ddq),
+                              wrench(positions[1], velocities[1], ddq)))
             # The Lagrange parabola on nodes 0, T/2, T as load + c1 a + c2 a².
-            path = prediction.path = ((4.0 * middle - 3.0 * load - end) / span,
-                                      (2.0 * (load + end) - 4.0 * middle) / (span * span))
+            path = prediction.path = np.array(((-3.0 / span, 4.0 / span, -1.0 / span),
+                                               (2.0, -4.0, 2.0))) @ nodes
+            path[1] /= span * span
         first, second = path
         return (prediction.load + (first + second * age) * age,
                 prediction.widening + self._drift(prediction, age))
@@ -394,7 +399,9 @@ class LoadPredictor:
         """
         Settled loads and widenings at ascending wrench stamps, as :meth:`settled` each.
 
-        The predictions they need stay buffered (:meth:`settled_poses` is asked next).
+        The stamps between the same two predictions (all of one joint-state period) are
+        interpolated together. The predictions they need stay buffered
+        (:meth:`settled_poses` is asked next).
 
         Returns
         -------
@@ -408,29 +415,41 @@ class LoadPredictor:
             return None
         while len(settled) > 2 and settled[1].stamp <= stamps[0]:
             settled.popleft()
-        times = np.array([prediction.stamp for prediction in settled])
-        stamps = np.asarray(stamps, dtype=float)
-        inside = (times[0] <= stamps) & (stamps <= times[-1])
-        if not inside.any():
+        count, last = len(stamps), len(settled) - 1
+        if stamps[-1] < settled[0].stamp or stamps[0] > settled[last].stamp:
             return None
-        # The interval each stamp lies in: as :meth:`settled`, from the last prediction at
-        # or before it (the last two for the newest stamp).
-        after = np.minimum(times.searchsorted(stamps, side='right'), len(times) - 1)
-        before = after - 1
-        weight = ((stamps - times[before]) / (times[after] - times[before]))[:, None]
-        loads = np.array([prediction.load for prediction in settled])
-        widenings = np.array([prediction.widening for prediction in settled])
-        load = loads[before] + weight * (loads[after] - loads[before])
-        widening = widenings[before] + weight * (widenings[after] - widenings[before])
-        if self._current_changes():
-            maps = np.array([self._payload_map(prediction) for prediction in settled])
-            for changed, change in self._payload_changes:
-                earlier = stamps <= changed
-                if earlier.any():
-                    payload_map = maps[before] + weight[:, :, None] * (maps[after]
-                                                                       - maps[before])
-                    load[earlier] -= payload_map[earlier] @ change
-        return inside, load, widening
+        inside = np.zeros(count, dtype=bool)
+        load, widening = np.empty((count, 6)), np.empty((count, 6))
+        changes = self._current_changes()
+        i = j = 0
+        while i < count:
+            if not settled[0].stamp <= stamps[i] <= settled[last].stamp:
+                i += 1
+                continue
+            # As :meth:`settled`: from the last prediction at or before the stamp (the
+            # last two for the newest stamps), and every stamp before the next one.
+            while j < last - 1 and settled[j + 1].stamp <= stamps[i]:
+                j += 1
+            before, after = settled[j], settled[j + 1]
+            end = i + 1
+            while end < count and (stamps[end] < after.stamp
+                                   or (j == last - 1 and stamps[end] <= after.stamp)):
+                end += 1
+            weight = ((np.asarray(stamps[i:end]) - before.stamp)
+                      / (after.stamp - before.stamp))[:, None]
+            rows = slice(i, end)
+            load[rows] = before.load + weight * (after.load - before.load)
+            widening[rows] = before.widening + weight * (after.widening - before.widening)
+            for changed, change in changes:
+                earlier = np.flatnonzero(np.asarray(stamps[i:end]) <= changed)
+                if earlier.size:
+                    first = self._payload_map(before)
+                    payload_map = first + weight[earlier, :, None] * (
+                        self._payload_map(after) - first)
+                    load[i + earlier] -= payload_map @ change
+            inside[rows] = True
+            i = end
+        return (inside, load, widening) if inside.any() else None
 
     def current_poses(self) -> Optional[np.ndarray]:
         """Link placements (n + 1, 4, 4) at the newest joint state, None before one."""

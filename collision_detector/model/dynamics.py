@@ -74,6 +74,14 @@ class RobotDynamics:
         self._com_to_sensor[:3, :3] = self._sensor_R_base
         self._com_to_sensor[3:, 3:] = self._sensor_R_base
         self._momentum_rates = np.empty((6, self.model.nv + 1))
+        # For sensor_M_links: the chain's kinematics with the sensor as the world frame (its
+        # root joints placed from the sensor), so oMi is already sensor_M_i.
+        self._kinematics = pin.Model(robot.model)
+        for root in self._roots:
+            self._kinematics.jointPlacements[root] = (
+                self.sensor_M_base * self._kinematics.jointPlacements[root])
+        self._kinematics_data = self._kinematics.createData()
+        self._sensor_M_base_matrix = self.sensor_M_base.homogeneous
         self.set_payload(robot.payload)
 
     def set_payload(self, payload: RigidBody):
@@ -261,7 +269,8 @@ class RobotDynamics:
 
         """
         q_model = q if self._direct else self._selection @ q + self._offset
-        pin.forwardKinematics(self.model, self.data, q_model)
-        oMi = self.data.oMi
-        return np.array([self.sensor_M_base.homogeneous]
-                        + [(self.sensor_M_base * oMi[j]).homogeneous for j in self.link_joints])
+        data = self._kinematics_data
+        pin.forwardKinematics(self._kinematics, data, q_model)
+        oMi = data.oMi
+        return np.array([self._sensor_M_base_matrix]
+                        + [oMi[j].homogeneous for j in self.link_joints])
