@@ -43,6 +43,11 @@ What the fit does (:func:`identify`):
    ``LogCholeskyParameters``, realizable by construction): the identified directions as
    the data say, the unidentified ones pulled to the prior, moving only as far as
    realizability needs (the summary says when this happened).
+
+The fit's products (a 72 000 x 60 normal equation for two minutes of a 6-DOF arm) are large
+enough for OpenBLAS to split them over threads; on a machine whose cores are busy with
+other work those threads wait for each other, and the same fit took from 1.5 s to minutes.
+The offline tools therefore run OpenBLAS on one thread (:func:`one_blas_thread`).
 """
 
 from dataclasses import dataclass
@@ -59,6 +64,38 @@ PARAMETER_NAMES = ('mass', 'm c_x', 'm c_y', 'm c_z', 'I_xx', 'I_xy', 'I_yy', 'I
                    'I_zz')
 BODY_PARAMETERS = len(PARAMETER_NAMES)
 AXES = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
+
+
+def one_blas_thread():
+    """
+    Make numpy's and scipy's OpenBLAS use one thread in this process (offline tools only).
+
+    On a machine with other load, OpenBLAS's threads spin waiting for each other: measured
+    here at a load of 2 on 2 cores, the fit's 72 000 x 60 weighted product took 286 ms on 2
+    threads against 46 ms on one, a 60 x 60 ``eigh`` 24 ms against 0.5 ms. One thread
+    gives up at most a second core's speed-up on an idle machine. Linux (the loaded
+    libraries from ``/proc/self/maps``); elsewhere, or with another BLAS, nothing changes.
+    """
+    import ctypes
+
+    import scipy.linalg  # noqa: F401 (loads scipy's own OpenBLAS, so that it is found)
+
+    try:
+        with open('/proc/self/maps', encoding='utf-8') as maps:
+            paths = sorted({line.split()[-1] for line in maps if 'openblas' in line.lower()})
+    except OSError:
+        return
+    for path in paths:
+        try:
+            library = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for symbol in ('scipy_openblas_set_num_threads64_', 'scipy_openblas_set_num_threads',
+                       'openblas_set_num_threads64_', 'openblas_set_num_threads'):
+            setter = getattr(library, symbol, None)
+            if setter is not None:
+                setter(1)
+                break
 
 
 class IdentificationError(ValueError):

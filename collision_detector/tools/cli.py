@@ -19,7 +19,7 @@ import warnings
 
 from .. import config
 from ..bag import BagError, JOINT_STATES_TOPIC, read_bag, Recording, WRENCH_TOPIC
-from ..identification import IdentificationError
+from ..identification import IdentificationError, one_blas_thread
 from ..model.dynamics import RobotDynamics
 from ..model.robot import RobotModel
 from ..model.validation import dump_params_file, ParameterError, PhysicsWarning
@@ -153,8 +153,9 @@ def write_atomically(path, text: str, check: Optional[Callable[[Path], None]] = 
 
 def run(prog: str, work: Callable[[argparse.Namespace], None],
         arguments: argparse.ArgumentParser, argv: Optional[Sequence[str]] = None) -> int:
-    """Parse, do the work, and turn expected errors into one line and exit status 1."""
+    """Parse, do the work (OpenBLAS on one thread), turn expected errors into one line, exit 1."""
     args = arguments.parse_args(argv)
+    one_blas_thread()
     try:
         work(args)
     except EXPECTED as error:

@@ -30,8 +30,15 @@ def _per_joint(values, n: int, name: str) -> np.ndarray:
     return array
 
 
-def excitation(args):
-    """Do the work of the tool (raises the tools' expected errors on bad input)."""
+def trajectory(args):
+    """
+    Return the optimised trajectory, its condition number and the robot of parsed arguments.
+
+    Returns
+    -------
+    (ExcitationTrajectory, float, RobotModel)
+
+    """
     params = cli.read_params(args.params)
     robot = cli.read_robot(params)
     n = robot.n
@@ -47,20 +54,25 @@ def excitation(args):
                             'must be positive')
     limits = core.Limits(lower=lower, upper=upper, velocity=velocity,
                          acceleration=acceleration)
-    thresholds = config_thresholds(params)
-    trajectory, condition = core.optimise(
-        RobotDynamics(robot), limits, thresholds, harmonics=args.harmonics,
+    found, condition = core.optimise(
+        RobotDynamics(robot), limits, config_thresholds(params), harmonics=args.harmonics,
         period=args.period, duration=args.duration, ramp=args.ramp, starts=args.starts,
         iterations=args.iterations, seed=args.seed)
-    reach, speed, accel = trajectory.peaks()
-    message = core.joint_trajectory(trajectory, robot.joint_names, rate=args.rate)
+    return found, condition, robot
+
+
+def excitation(args):
+    """Do the work of the tool (raises the tools' expected errors on bad input)."""
+    found, condition, robot = trajectory(args)
+    reach, speed, accel = found.peaks()
+    message = core.joint_trajectory(found, robot.joint_names, rate=args.rate)
     with cli.atomic_stream(f'{args.out}.yaml') as stream:
         stream.write(f'# excitation for identify: {args.duration:g} s, condition number '
                      f'{condition:.3g}; starts and ends at rest at '
-                     f'{trajectory.center.tolist()} rad\n')
+                     f'{found.center.tolist()} rad\n')
         yaml.safe_dump(message, stream, default_flow_style=None, sort_keys=False, width=120)
     with cli.atomic_stream(f'{args.out}.csv') as stream:
-        core.write_csv(stream, trajectory, robot.joint_names)
+        core.write_csv(stream, found, robot.joint_names)
     print(f'excitation trajectory: {args.duration:g} s, period {args.period:g} s, '
           f'{args.harmonics} harmonics; condition number {condition:.3g}')
     for name, r, v, a in zip(robot.joint_names, reach, speed, accel):
@@ -74,8 +86,8 @@ def config_thresholds(params) -> np.ndarray:
     return config.read_pipeline_config(params).detection.thresholds
 
 
-def main(argv=None) -> int:
-    """Entry point of ``ros2 run collision_detector excitation``."""
+def parser():
+    """Build the command line: its defaults are the limits and shape a user gets."""
     import argparse
 
     arguments = argparse.ArgumentParser(prog='excitation', description=DESCRIPTION)
@@ -102,7 +114,12 @@ def main(argv=None) -> int:
     arguments.add_argument('--starts', type=int, default=3, help='optimiser restarts')
     arguments.add_argument('--iterations', type=int, default=40, help='per restart')
     arguments.add_argument('--seed', type=int, default=0)
-    return cli.run('excitation', excitation, arguments, argv)
+    return arguments
+
+
+def main(argv=None) -> int:
+    """Entry point of ``ros2 run collision_detector excitation``."""
+    return cli.run('excitation', excitation, parser(), argv)
 
 
 if __name__ == '__main__':

@@ -47,7 +47,16 @@ def report(tuning: core.Tuning, rate: float, bag: str, debounce: float,
 
 
 def tune(args):
-    """Do the work of the tool (raises the tools' expected errors on bad input)."""
+    """
+    Do the work of the tool (raises the tools' expected errors on bad input).
+
+    Returns
+    -------
+    (Tuning, dict)
+        The thresholds found and the smallest forces flagged: ``'tip'`` and ``'middle of
+        the arm'`` to (easiest direction, any direction), N.
+
+    """
     if not args.false_alarms_per_hour > 0.0:
         raise cli.ToolError(f'--false-alarms-per-hour must be > 0, got '
                             f'{args.false_alarms_per_hour}')
@@ -101,14 +110,20 @@ def tune(args):
                          check=cli.read_params)
     print(summary)
     print(f'wrote {args.out}')
+    return tuning, forces
+
+
+def parser():
+    """Return the tool's argument parser."""
+    arguments = cli.parser('tune_thresholds', DESCRIPTION, out=True)
+    arguments.add_argument('--false-alarms-per-hour', type=float, default=0.1, metavar='R',
+                           help='target false collision events per hour (default 0.1)')
+    return arguments
 
 
 def main(argv=None) -> int:
     """Entry point of ``ros2 run collision_detector tune_thresholds``."""
-    arguments = cli.parser('tune_thresholds', DESCRIPTION, out=True)
-    arguments.add_argument('--false-alarms-per-hour', type=float, default=0.1, metavar='R',
-                           help='target false collision events per hour (default 0.1)')
-    return cli.run('tune_thresholds', tune, arguments, argv)
+    return cli.run('tune_thresholds', tune, parser(), argv)
 
 
 if __name__ == '__main__':
