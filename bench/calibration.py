@@ -313,7 +313,8 @@ def _headline_markdown(results) -> list:
         rows.append([common.ROBOT_LABELS[r['robot']],
                      ', '.join(f'{v:.3f}' for v in t[:3]), ', '.join(f'{v:.4f}' for v in t[3:]),
                      f"{r['expected_rate']:.2g}",
-                     f"{_span(r['judge_seconds'])}: " + _rate(r['judged_events'], r['judge_seconds']),
+                     f"{_span(r['judge_seconds'])}: "
+                     + _rate(r['judged_events'], r['judge_seconds']),
                      '{:.2f} / {:.2f}'.format(*r['forces']['tip']),
                      '{:.2f} / {:.2f}'.format(*r['forces']['middle of the arm']), pushes])
     lines += [f'\n### Thresholds tuned for {TARGET_RATE:g} false event per hour\n',

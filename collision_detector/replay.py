@@ -1,15 +1,28 @@
 """
 The detector over a recording: the node's :class:`~.pipeline.Pipeline`, fed as the node feeds it.
 
-:func:`replay` hands the bag's messages to one pipeline in the bag's order (the order the
-node received them in), joint states through ``add_joint_state`` and ``settle``, wrenches
-through ``process``, with the stamps and values the node would parse from the same
-messages, and pairs the settled compensated wrenches with their samples as the node does
-before publishing them; its rows are therefore what the node publishes: the flag for every
-wrench sample, its compensated wrench where the node publishes one (the settled one, once
-joint states cover the sample), the contact point while a collision is active.
-:func:`events` condenses them into collision events; :func:`write_csv` writes the
-contract's CSV and :func:`plot` the trace picture.
+:func:`replay` hands the bag's messages to one pipeline in the order the node handles them,
+joint states through ``add_joint_state`` and ``settle``, wrenches through ``process``, with
+the stamps and values the node would parse from the same messages, and pairs the settled
+compensated wrenches with their samples as the node does before publishing them; its rows
+are therefore what the node publishes: the flag for every wrench sample, its compensated
+wrench where the node publishes one (the settled one, once joint states cover the sample),
+the contact point while a collision is active. :func:`events` condenses them into
+collision events; :func:`write_csv` writes the contract's CSV and :func:`plot` the trace
+picture.
+
+The node handles a message when it arrives while it keeps up (the bag's order: ``queued``
+False), but when it drains a backlog (after a stall, a burst, or a bag played faster than
+it judges) it takes each wrench after the queued joint states stamped up to
+:data:`JOINTS_AHEAD` past it (``queued`` True). The two orders give the same settled
+compensated wrench for every sample both publish one for; the flag and the contact point
+of a sample can differ: its immediate prediction is extrapolated from the newest joint
+state in the first case and interpolated between the two around its stamp in the second,
+more of the settled samples have been judged when it is, and the point is placed at the
+newest joint state's pose. What neither models, as it depends on the wall clock: a sample
+that waited longer than the node's stale limit is flagged unsafe unjudged, and a wake-up
+whose work budget runs out in the middle of the joint states a wrench needs judges that
+wrench with fewer of them.
 """
 
 from collections import deque
@@ -21,6 +34,9 @@ import numpy as np
 from .bag import JointStateSample, Recording
 from .pipeline import Pipeline, SampleResult
 
+# s; a node draining a backlog takes the queued joint states up to this far past the wrench
+# it judges next (the settled look-ahead and any clock offset between the streams).
+JOINTS_AHEAD = 0.1
 CSV_HEADER = ('stamp', 'fx', 'fy', 'fz', 'mx', 'my', 'mz', 'collision', 'px', 'py', 'pz')
 
 
@@ -82,9 +98,20 @@ class Event:
     point: Optional[np.ndarray]
 
 
-def replay(recording: Recording, pipeline: Pipeline) -> Tuple[Row, ...]:
+def replay(recording: Recording, pipeline: Pipeline, queued: bool = False) -> Tuple[Row, ...]:
     """
-    Run the recording through the pipeline, message by message in the bag's order.
+    Run the recording through the pipeline, message by message as the node handles them.
+
+    Parameters
+    ----------
+    recording : Recording
+        The bag's messages.
+    pipeline : Pipeline
+        A fresh detector.
+    queued : bool
+        False: in the bag's order (the node keeping up); True: as the node drains a
+        backlog, each wrench after the joint states stamped up to :data:`JOINTS_AHEAD`
+        past it (module docstring).
 
     Returns
     -------
@@ -104,17 +131,30 @@ def replay(recording: Recording, pipeline: Pipeline) -> Tuple[Row, ...]:
             if headers and headers[0][0] == stamp:
                 published[headers.popleft()[1]] = compensated
 
-    for message in recording.messages:
+    def add(message):
+        pipeline.add_joint_state(message.stamp, message.names, message.positions,
+                                 message.velocities)
+        publish(pipeline.settle())
+
+    if queued:
+        # Each topic's queue in the bag's order, as the node's two subscriptions hold them.
+        joint_states = deque(m for m in recording.messages if isinstance(m, JointStateSample))
+        order = [m for m in recording.messages if not isinstance(m, JointStateSample)]
+    else:
+        joint_states, order = deque(), recording.messages
+    for message in order:
         if isinstance(message, JointStateSample):
-            pipeline.add_joint_state(message.stamp, message.names, message.positions,
-                                     message.velocities)
-            publish(pipeline.settle())
-        else:
-            result = pipeline.process(message.stamp, message.wrench, message.frame_id)
-            if result.compensated is not None:
-                headers.append((message.stamp, len(judged)))
-            publish(result.settled)
-            judged.append((message, result, pipeline.collision))
+            add(message)
+            continue
+        while joint_states and joint_states[0].stamp <= message.stamp + JOINTS_AHEAD:
+            add(joint_states.popleft())
+        result = pipeline.process(message.stamp, message.wrench, message.frame_id)
+        if result.compensated is not None:
+            headers.append((message.stamp, len(judged)))
+        publish(result.settled)
+        judged.append((message, result, pipeline.collision))
+    while joint_states:
+        add(joint_states.popleft())
     return tuple(Row(sec=message.sec, nanosec=message.nanosec, result=result, active=active,
                      compensated=published.get(k))
                  for k, (message, result, active) in enumerate(judged))

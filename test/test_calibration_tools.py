@@ -7,6 +7,7 @@ push is on), the limits an excitation trajectory was asked to respect and its cl
 """
 
 import csv
+import math
 from pathlib import Path
 import subprocess
 import sys
@@ -18,8 +19,9 @@ from collision_detector.excitation import ConditionObjective, ExcitationTrajecto
 from collision_detector.excitation import optimise, random_trajectory, symmetric_limits
 from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.model.validation import dump_params_file, load_params_file
-from collision_detector.replay import events, replay
+from collision_detector.replay import csv_rows, events, JOINTS_AHEAD, replay
 from collision_detector.ros.node import CollisionDetectorNode
+from collision_detector.ros.overload import Budget, Lag
 from collision_detector.sim.cell import CellConfig, Push, SimulatedCell
 from collision_detector.sim.trajectory import MotionCycle
 from collision_detector.thresholds import smallest_detected_force
@@ -28,6 +30,8 @@ from geometry_msgs.msg import PointStamped, WrenchStamped
 import numpy as np
 import pytest
 import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 import ros_helpers as rh
@@ -56,9 +60,15 @@ def paper_params():
 # -- replay equals the node --------------------------------------------------------------
 
 class NodeUnderTest:
-    """The detector node (in-process, its own executor thread) and a driver that records."""
+    """
+    The detector node (in-process) and a driver that records what it publishes.
 
-    def __init__(self, context, params):
+    ``backlog`` False: the node spins in its own executor thread, as in production, and is
+    fed one message at a time. True: the test spins it, only once a burst of messages is
+    queued in its subscriptions, so it drains a backlog.
+    """
+
+    def __init__(self, context, params, backlog=False):
         self.node = CollisionDetectorNode(
             context=context, namespace='/replayed',
             parameter_overrides=[Parameter(name, value=value) for name, value in params.items()],
@@ -73,48 +83,126 @@ class NodeUnderTest:
                                             reliable)
         self.wrench_pub = self.driver.create_publisher(WrenchStamped, 'wrench', reliable)
         self.joint_pub = self.driver.create_publisher(JointState, 'joint_states', reliable)
-        self.spinner = rh.Spinner(context, [self.node, self.driver])
+        self.executor = None
+        if backlog:
+            # The node's wall-clock limits (a wake-up's work budget, the stale limit) are
+            # what a replay does not model: out of reach here, a burst is one wake-up.
+            self.node._budget = Budget(seconds=60.0)
+            self.node._lag = Lag(stale_after=math.inf)
+            self.executor = SingleThreadedExecutor(context=context)
+            self.executor.add_node(self.node)
+        self.spinner = rh.Spinner(context, [self.driver] if backlog else [self.node, self.driver])
         assert rh.wait_for(lambda: self.wrench_pub.get_subscription_count() > 0
                            and self.joint_pub.get_subscription_count() > 0
                            and self.driver.count_publishers(
                                '/replayed/collision_detector/collision') > 0, 10.0)
         time.sleep(0.3)
 
+    def _publish(self, message):
+        """Publish one of the bag's messages; return whether it was a wrench."""
+        if isinstance(message, JointStateSample):
+            msg = JointState()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = message.sec, message.nanosec
+            msg.name = list(message.names)
+            msg.position = message.positions.tolist()
+            msg.velocity = message.velocities.tolist()
+            self.joint_pub.publish(msg)
+            return False
+        msg = WrenchStamped()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = message.sec, message.nanosec
+        msg.header.frame_id = message.frame_id
+        w = message.wrench.tolist()
+        (msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z, msg.wrench.torque.x,
+         msg.wrench.torque.y, msg.wrench.torque.z) = w
+        self.wrench_pub.publish(msg)
+        return True
+
     def feed(self, recording):
         """Publish the bag's messages in order, each wrench after the last one's reply."""
         sent = 0
         for message in recording.messages:
-            if isinstance(message, JointStateSample):
-                msg = JointState()
-                msg.header.stamp.sec, msg.header.stamp.nanosec = message.sec, message.nanosec
-                msg.name = list(message.names)
-                msg.position = message.positions.tolist()
-                msg.velocity = message.velocities.tolist()
-                self.joint_pub.publish(msg)
+            if not self._publish(message):
                 time.sleep(0.002)  # taken before the next wrench (another topic)
                 continue
-            msg = WrenchStamped()
-            msg.header.stamp.sec, msg.header.stamp.nanosec = message.sec, message.nanosec
-            msg.header.frame_id = message.frame_id
-            w = message.wrench.tolist()
-            (msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z, msg.wrench.torque.x,
-             msg.wrench.torque.y, msg.wrench.torque.z) = w
-            self.wrench_pub.publish(msg)
             sent += 1
             assert rh.wait_for(lambda: len(self.flags) >= sent, 5.0, 0.0002), sent
         time.sleep(0.3)
         return sent
 
+    def feed_backlog(self, recording, burst):
+        """
+        Queue the bag in bursts of ``burst`` wrenches, then let the node drain each burst.
+
+        A burst holds the joint states its wrenches find queued in a node that is behind:
+        up to JOINTS_AHEAD past its last wrench. The node spins only once the burst is
+        delivered; the next burst's first joint state is one its first wrench needs (so
+        that the order in which the executor serves the two topics does not matter).
+        """
+        wrenches = [m for m in recording.messages if not isinstance(m, JointStateSample)]
+        joint_states = [m for m in recording.messages if isinstance(m, JointStateSample)]
+        j = 0
+        for first in range(0, len(wrenches), burst):
+            chunk = wrenches[first:first + burst]
+            assert j == len(joint_states) or joint_states[j].stamp <= (chunk[0].stamp
+                                                                       + JOINTS_AHEAD)
+            for message in chunk:
+                self._publish(message)
+            while j < len(joint_states) and (joint_states[j].stamp
+                                             <= chunk[-1].stamp + JOINTS_AHEAD):
+                self._publish(joint_states[j])
+                j += 1
+            for publisher in (self.wrench_pub, self.joint_pub):
+                assert publisher.wait_for_all_acked(Duration(seconds=10.0))
+            sent = first + len(chunk)
+            deadline = time.monotonic() + 10.0
+            while len(self.flags) < sent and time.monotonic() < deadline:
+                self.executor.spin_once(timeout_sec=0.005)
+            assert len(self.flags) == sent, (len(self.flags), sent)
+        for message in joint_states[j:]:
+            self._publish(message)
+        self.joint_pub.wait_for_all_acked(Duration(seconds=10.0))
+        for _ in range(20):  # the last joint states and what they settle
+            self.executor.spin_once(timeout_sec=0.01)
+        time.sleep(0.3)
+        return len(wrenches)
+
     def close(self):
         self.spinner.shutdown()
+        if self.executor is not None:
+            self.node.destroy_node()
+            self.executor.shutdown(timeout_sec=0.0)
+
+
+def _published(node):
+    """Return the flags, stamped compensated wrenches and stamped points a node published."""
+    wrenches = [(rh.stamp_of(msg), [msg.wrench.force.x, msg.wrench.force.y,
+                                    msg.wrench.force.z, msg.wrench.torque.x,
+                                    msg.wrench.torque.y, msg.wrench.torque.z])
+                for msg in node.wrenches]
+    points = [(rh.stamp_of(msg), [msg.point.x, msg.point.y, msg.point.z])
+              for msg in node.points]
+    return [msg.data for msg in node.flags], wrenches, points
+
+
+def _expected(rows):
+    """Return what a replay says the node publishes, as :func:`_published` does."""
+    return ([row.result.collision for row in rows],
+            [(row.stamp, row.compensated.tolist()) for row in rows
+             if row.compensated is not None],
+            [(row.stamp, row.result.contact.point.tolist()) for row in rows
+             if row.result.contact is not None])
+
+
+def _pushed_bag(paper_params, path):
+    push = Push(link=3, point=np.array([0.15, 0.0, 0.04]), direction=np.array([0.2, 1.0, 0.3]),
+                onset=1.2, magnitude=15.0, duration=0.4)
+    _record(path, paper_params, MotionCycle(), 2.4, [push], seed=5)
+    return read_bag(path)
 
 
 def test_replay_publishes_what_the_node_publishes(paper_params, tmp_path):
     """Same bag, same messages in the same order: flags, wrenches and points agree exactly."""
-    push = Push(link=3, point=np.array([0.15, 0.0, 0.04]), direction=np.array([0.2, 1.0, 0.3]),
-                onset=1.2, magnitude=15.0, duration=0.4)
-    _record(tmp_path / 'bag', paper_params, MotionCycle(), 2.4, [push], seed=5)
-    recording = read_bag(tmp_path / 'bag')
+    recording = _pushed_bag(paper_params, tmp_path / 'bag')
     rows = replay(recording, cli.pipeline(paper_params, cli.read_robot(paper_params)))
     assert any(row.active for row in rows) and any(row.result.contact for row in rows)
     with rh.ros_context(DOMAIN) as context:
@@ -124,18 +212,37 @@ def test_replay_publishes_what_the_node_publishes(paper_params, tmp_path):
         finally:
             node.close()
     assert sent == len(rows)
-    assert [msg.data for msg in node.flags] == [row.result.collision for row in rows]
-    published = [(rh.stamp_of(msg), [msg.wrench.force.x, msg.wrench.force.y,
-                                     msg.wrench.force.z, msg.wrench.torque.x,
-                                     msg.wrench.torque.y, msg.wrench.torque.z])
-                 for msg in node.wrenches]
-    expected = [(row.stamp, row.compensated.tolist()) for row in rows
-                if row.compensated is not None]
-    assert published == expected
-    points = [(rh.stamp_of(msg), [msg.point.x, msg.point.y, msg.point.z])
-              for msg in node.points]
-    assert points == [(row.stamp, row.result.contact.point.tolist()) for row in rows
-                      if row.result.contact is not None]
+    assert _published(node) == _expected(rows)
+
+
+def test_queued_replay_publishes_what_a_node_draining_a_backlog_publishes(
+        paper_params, tmp_path):
+    """
+    A node that finds the messages queued judges each wrench after the joint states ahead.
+
+    Its flags and contact points then differ from the bag-order replay's (the immediate
+    prediction is interpolated, not extrapolated, and more samples have settled) and equal
+    the queued replay's exactly; the settled compensated wrenches agree in both.
+    """
+    recording = _pushed_bag(paper_params, tmp_path / 'bag')
+    robot = cli.read_robot(paper_params)
+    live = replay(recording, cli.pipeline(paper_params, robot))
+    queued = replay(recording, cli.pipeline(paper_params, robot), queued=True)
+    live_flags, live_wrenches, live_points = _expected(live)
+    flags, wrenches, points = _expected(queued)
+    assert flags != live_flags and points != live_points
+    assert sum(flags) > 0.1 * len(flags)
+    both = dict(live_wrenches).keys() & dict(wrenches).keys()
+    assert len(both) > 0.9 * len(wrenches)
+    assert all(dict(live_wrenches)[k] == dict(wrenches)[k] for k in both)
+    with rh.ros_context(DOMAIN) as context:
+        node = NodeUnderTest(context, paper_params, backlog=True)
+        try:
+            sent = node.feed_backlog(recording, burst=100)
+        finally:
+            node.close()
+    assert sent == len(queued)
+    assert _published(node) == _expected(queued)
 
 
 def test_replay_tool_csv_and_plot(paper_params, tmp_path, capsys):
@@ -161,6 +268,14 @@ def test_replay_tool_csv_and_plot(paper_params, tmp_path, capsys):
     during = [r for r in flagged if 1.05 + EPOCH < float(r[0]) < 1.4 + EPOCH]
     assert during and all(r[8] and r[9] and r[10] for r in during)
     assert out_png.stat().st_size > 10000 and out_png.read_bytes()[:4] == b'\x89PNG'
+    # --queued: the rows of the queued replay (the node draining a backlog).
+    queued_csv = tmp_path / 'queued.csv'
+    assert replay_tool.main([str(tmp_path / 'bag'), '--params', str(PAPER), '--queued',
+                             '--csv', str(queued_csv)]) == 0
+    expected = replay(recording, cli.pipeline(paper_params, cli.read_robot(paper_params)),
+                      queued=True)
+    with open(queued_csv, encoding='utf-8') as stream:
+        assert stream.read().splitlines()[1:] == list(csv_rows(expected))
 
 
 # -- thresholds ------------------------------------------------------------------------

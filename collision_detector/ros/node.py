@@ -58,11 +58,11 @@ from .. import config
 from ..model.dynamics import RobotDynamics
 from ..model.validation import load_params_file, ParameterError, PhysicsWarning
 from ..pipeline import Pipeline
+# s; joint states are taken up to this far past the wrench being judged (the replay of a
+# backlog models it with the same value).
+from ..replay import JOINTS_AHEAD
 
 LOG_THROTTLE = 5.0
-# s; joint states are taken up to this far past the wrench being judged: enough for the
-# settled look-ahead and any clock offset between the streams, well within the buffers.
-JOINTS_AHEAD = 0.1
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
 

@@ -1,7 +1,9 @@
 """
-``replay BAG --params IN.yaml [--csv FILE] [--plot FILE.png]``: the detector over a recording.
+``replay BAG --params IN.yaml [--csv FILE] [--plot FILE.png] [--queued]``: the detector offline.
 
-Runs the node's pipeline over the bag's messages in the bag's order, faster than real time,
+Runs the node's pipeline over the bag's messages in the bag's order (the node keeping up),
+or with ``--queued`` as a node draining a backlog takes them (each wrench after the joint
+states up to 0.1 s past it; see :mod:`collision_detector.replay`), faster than real time,
 and prints one line per collision event (start and end stamp, peak force, contact point)
 and a summary. ``--csv`` writes the contract's CSV (one row per wrench sample: what the
 node publishes for it), ``--plot`` the trace picture (compensated wrench with the
@@ -30,7 +32,7 @@ def replay(args):
     robot = cli.read_robot(params)
     recording = cli.read_recording(args)
     recording.joint_arrays(robot.joint_names)  # a recording of another robot: say so
-    rows = core.replay(recording, cli.pipeline(params, robot))
+    rows = core.replay(recording, cli.pipeline(params, robot), queued=args.queued)
     found = core.events(rows)
     print(f'{len(found)} collision event(s) in {args.bag}')
     for k, event in enumerate(found, 1):
@@ -63,6 +65,9 @@ def main(argv=None) -> int:
     arguments = cli.parser('replay', DESCRIPTION)
     arguments.add_argument('--csv', metavar='FILE', help='write one row per wrench sample')
     arguments.add_argument('--plot', metavar='FILE.png', help='write the trace picture')
+    arguments.add_argument('--queued', action='store_true',
+                           help='judge as a node draining a backlog does (default: as one '
+                                "keeping up, in the bag's order)")
     return cli.run('replay', replay, arguments, argv)
 
 
