@@ -3,8 +3,9 @@ Speed of the core alone: time per wrench sample and per joint state, and where i
 
 The cell's events are generated first (not timed), then fed to a fresh :class:`Pipeline`
 one call at a time, each call timed with ``time.perf_counter_ns``. A second pass wraps the
-Pinocchio-backed methods of the pipeline's :class:`RobotDynamics` (``sensor_wrench``,
-``acceleration_map``, ``sensor_M_links``) in timers to split the time between them and the
+Pinocchio-backed methods of the pipeline's :class:`RobotDynamics` (``load_terms``,
+``sensor_wrench``, ``sensor_M_links``; a baseline tree's ``acceleration_map`` and
+``sensor_wrench_and_payload_map``) in timers to split the time between them and the
 Python around them; a third runs under cProfile for the top functions. Beside it, one
 predicted wrench by ``RobotDynamics.sensor_wrench`` against the plain numpy transcription of
 the seed's Newton-Euler recursion (``test/seed_oracle.py``).
@@ -32,8 +33,8 @@ import pinocchio as pin
 
 from . import common
 
-PINOCCHIO_METHODS = ('sensor_wrench', 'sensor_wrench_and_payload_map', 'acceleration_map',
-                     'sensor_M_links')
+PINOCCHIO_METHODS = ('load_terms', 'sensor_wrench', 'sensor_wrench_and_payload_map',
+                     'acceleration_map', 'sensor_M_links')
 # Where the timing push goes: (link, skeleton segment, direction); onset and duration below.
 PUSHES = {'paper': (2, 1, TABLE2_FORCES[4]), 'six_dof': (2, 1, TABLE2_FORCES[1]),
           'seven_dof': (4, 1, TABLE2_FORCES[1])}
@@ -178,11 +179,13 @@ def _micro(robot: str, count: int) -> dict:
         'seed numpy, params unpacked once': lambda s: transform @ fast.base_wrench(flat, *s),
         'seed numpy, unpacked once, np.cross inlined':
             lambda s: transform @ inline.base_wrench(flat, *s),
-        'RobotDynamics.sensor_wrench_and_payload_map (per joint state)':
+        'RobotDynamics.load_terms (per joint state: b and B of L = b + B q̈)':
+            lambda s: dynamics.load_terms(s[0], s[1]),
+        'RobotDynamics.sensor_wrench_and_payload_map (at a payload change)':
             lambda s: dynamics.sensor_wrench_and_payload_map(*s),
-        'RobotDynamics.acceleration_map (per joint state)':
+        'RobotDynamics.acceleration_map (at a payload change)':
             lambda s: dynamics.acceleration_map(s[0]),
-        'RobotDynamics.sensor_M_links (per localized joint state)':
+        'RobotDynamics.sensor_M_links (per joint state while localizing)':
             lambda s: dynamics.sensor_M_links(s[0]),
     }
     clock = time.perf_counter_ns
@@ -236,9 +239,9 @@ def _source_pass(dynamics, motion, plan: dict) -> dict:
                 wrench.append(clock() - start)
     rng = np.random.default_rng(5)
     states = rng.uniform(-1.0, 1.0, (plan['micro'], 3, dynamics.n))
-    calls = {'sensor_wrench': lambda s: dynamics.sensor_wrench(*s),
-             'sensor_wrench_and_payload_map': lambda s: dynamics.sensor_wrench_and_payload_map(*s),
-             'acceleration_map': lambda s: dynamics.acceleration_map(s[0])}
+    calls = {'load_terms': lambda s: dynamics.load_terms(s[0], s[1]),
+             'sensor_wrench': lambda s: dynamics.sensor_wrench(*s),
+             'sensor_M_links': lambda s: dynamics.sensor_M_links(s[0])}
     result = {'joint_state': _stats(joint)['median'], 'wrench': _stats(wrench)['median']}
     for name, function in calls.items():
         samples = []
@@ -279,19 +282,19 @@ def model_sources(plan: dict) -> str:
             rows.append([label, source, dynamics.model.nv, common.fmt(timing['per_sample'], 1),
                          common.fmt(timing['joint_state'], 1), common.fmt(timing['wrench'], 1)]
                         + [common.fmt(timing[name], 2) for name in (
-                            'sensor_wrench', 'sensor_wrench_and_payload_map',
-                            'acceleration_map')])
+                            'load_terms', 'sensor_wrench', 'sensor_M_links')])
     return '\n'.join([
         '## Speed: the dynamics by model source (D-H or URDF)\n',
         'Medians, µs. Per sample = `Pipeline.process` + ½ `Pipeline.add_joint_state` on the '
         "cell's free motion (1 kHz wrenches, 500 Hz joint states); then the dynamics' "
-        'calls alone on random states (the predictor calls the payload map and the '
-        'acceleration map once per joint state). A URDF twin is written from the D-H table '
+        'calls alone on random states (per joint state the predictor calls `load_terms` '
+        'once and `sensor_wrench` three times: the settled load and the two nodes of the '
+        'held-q̈ path; `sensor_M_links` once while localizing). A URDF twin is written from the D-H table '
         '(`test/urdf_helpers.py`); the Panda is `config/panda_urdf.yaml`, its model holding '
         'the two finger joints (held, mimic) beside the seven followed ones.\n',
         common.md_table(['robot', 'source', 'model joints', 'per sample', 'add_joint_state',
-                         'process', '`sensor_wrench`', '`sensor_wrench_and_payload_map`',
-                         '`acceleration_map`'], rows)])
+                         'process', '`load_terms`', '`sensor_wrench`', '`sensor_M_links`'],
+                        rows)])
 
 
 def _stats(samples) -> dict:
@@ -486,8 +489,9 @@ def _side_by_side(after: dict, before: dict, ref: str) -> str:
          'now: process median (µs)', 'now: in Pinocchio per sample (µs)',
          'now: max rate, one core'], rows))
     md.append('\n"in Pinocchio per sample": the Pinocchio-backed calls '
-              '(`RobotDynamics.sensor_wrench`, `sensor_wrench_and_payload_map`, '
-              '`acceleration_map`, `sensor_M_links`, their few lines of glue included) a '
+              '(`RobotDynamics.load_terms`, `sensor_wrench`, `sensor_M_links`; today\'s '
+              '`sensor_wrench_and_payload_map` and `acceleration_map`; their few lines of glue '
+              'included) a '
               'wrench sample costs: calls per sample as counted in the pass, times each '
               "call's median alone (the one-call table below); what the core would cost with "
               'no Python of its own around them, the floor of the calls this design makes '
@@ -526,7 +530,8 @@ def _markdown(results, micro, profiles, plan, settings) -> str:
           'dynamics run once per joint state (`prediction.py`) and wrenches interpolate, a '
           'wrench sample alone is cheap and the joint state carries the Pinocchio calls. '
           '"collision": while the flag is up (the localizer is fed every settled sample '
-          'and estimates at most every `localization.estimate_period`, 10 ms of stamps). '
+          'and estimates at every doubling of its frames, then every '
+          '`localization.estimate_period`, 20 ms of stamps). '
           'The throughput is the wrench rate one core '
           'sustains with 500 Hz joint states: (1 − 500 Hz × mean joint-state time) / mean '
           'wrench time (means, not medians: a sustained rate pays every slow call).\n']
