@@ -289,9 +289,9 @@ def model_sources(plan: dict) -> str:
         "cell's free motion (1 kHz wrenches, 500 Hz joint states); then the dynamics' "
         'calls alone on random states (per joint state the predictor calls `load_terms` '
         'once and `sensor_wrench` three times: the settled load and the two nodes of the '
-        'held-q̈ path; `sensor_M_links` once while localizing). A URDF twin is written from the D-H table '
-        '(`test/urdf_helpers.py`); the Panda is `config/panda_urdf.yaml`, its model holding '
-        'the two finger joints (held, mimic) beside the seven followed ones.\n',
+        'held-q̈ path; `sensor_M_links` once while localizing). A URDF twin is written from '
+        'the D-H table (`test/urdf_helpers.py`); the Panda is `config/panda_urdf.yaml`, its '
+        'model holding the two finger joints (held, mimic) beside the seven followed ones.\n',
         common.md_table(['robot', 'source', 'model joints', 'per sample', 'add_joint_state',
                          'process', '`load_terms`', '`sensor_wrench`', '`sensor_M_links`'],
                         rows)])
@@ -489,7 +489,7 @@ def _side_by_side(after: dict, before: dict, ref: str) -> str:
          'now: process median (µs)', 'now: in Pinocchio per sample (µs)',
          'now: max rate, one core'], rows))
     md.append('\n"in Pinocchio per sample": the Pinocchio-backed calls '
-              '(`RobotDynamics.load_terms`, `sensor_wrench`, `sensor_M_links`; today\'s '
+              "(`RobotDynamics.load_terms`, `sensor_wrench`, `sensor_M_links`; today's "
               '`sensor_wrench_and_payload_map` and `acceleration_map`; their few lines of glue '
               'included) a '
               'wrench sample costs: calls per sample as counted in the pass, times each '
