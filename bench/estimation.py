@@ -9,9 +9,10 @@ encoder noise 1e-6 rad and 2e-4 rad/s):
   at the estimated state minus the load at the true one, at the joint-state stamps) on the
   multi-sine motion, both robots, joint states at 100, 500 and 1000 Hz; the causal and
   centred slopes of the earlier code (20 ms, ±10 ms) beside the derived ones;
-* the published compensated wrench (the settled stage's) on the multi-sine motion and on
-  the seed's cycle at 1x, 2x and 3x its accelerations, with the false events at the seed's
-  thresholds;
+* the published compensated wrench (the settled stage's) on the multi-sine motion, on
+  the seed's cycle at 1x, 2x and 3x its accelerations, on the 6-DOF arm's cycle and on the
+  seed's robot at 2 rad/s² with 50 ms ramps (jerk steps at the ramps' corners), with the
+  false events at the seed's thresholds;
 * the latency of 100 N and 1 N pushes, the rates 50 Hz-1 kHz, and the estimator's cost.
 """
 
@@ -119,6 +120,12 @@ def _run(robot: str, motion, seconds: float, rate: float = 500.0, pushes=(),
     config = common.pipeline_config(robot)
     config = replace(config, joint_state=JointStateConfig(max_jerk=max_jerk))
     pipeline = Pipeline(dynamics, config)
+    nominal = np.concatenate((config.detection.force_threshold,
+                              config.detection.torque_threshold))
+    beyond = []
+    # The settled check's own exceedances (beyond its widened thresholds), counted apart.
+    pipeline.settled.listener = lambda stamp, compensated, widening: beyond.append(
+        stamp) if stamp > WARM_UP and np.any(np.abs(compensated) > nominal + widening) else None
     cell = SimulatedCell(dynamics, motion, pushes, CellConfig(joint_state_rate=rate))
     judged, published, truth = [], [], {}
     joint_times, wrench_times = [], []
@@ -139,6 +146,7 @@ def _run(robot: str, motion, seconds: float, rate: float = 500.0, pushes=(),
             published.extend(result.settled)
             truth[stamp] = sample_truth.wrench
     return {'judged': judged, 'published': published, 'truth': truth, 'pipeline': pipeline,
+            'settled_beyond': len(beyond),
             'joint_us': np.array(joint_times) / 1e3, 'wrench_us': np.array(wrench_times) / 1e3}
 
 
@@ -199,31 +207,45 @@ def _estimator_table(quick: bool):
 def _published_table(quick: bool):
     rows, headline = [], {}
     seconds = 2.0 if quick else 20.0
-    cases = [(robot, 'multi-sine', _motion(robot), JointStateConfig().max_jerk)
+    default = JointStateConfig().max_jerk
+    cases = [(robot, 'multi-sine', _motion(robot), default)
              for robot in (ROBOTS[:1] if quick else ROBOTS)]
     for factor in (1.0,) if quick else (1.0, 2.0, 3.0):
         cycle = faster_cycle(factor)
         # The jerk bound declared for the motion: its peak jerk, and not below the default.
-        jerk = max(JointStateConfig().max_jerk, 1.05 * peak_jerk(cycle))
+        jerk = max(default, 1.05 * peak_jerk(cycle))
         cases.append(('paper', f"seed's cycle {factor:.0f}x", cycle, jerk))
+    # Short ramps on a heavy arm (50 ms, jerk steps up to 48 rad/s³ at their corners), with
+    # the default bound and with the motion's; the seed's robot at 2 rad/s² over 50 ms ramps.
+    arm = common.SIX_DOF_CYCLE
+    cases.append(('six_dof', "arm's cycle", arm, default))
+    if not quick:
+        cases.append(('six_dof', "arm's cycle", arm, 1.05 * peak_jerk(arm)))
+        steep = MotionCycle(accelerations=(2.0, 2.0, 2.0))
+        cases += [('paper', '2 rad/s², 0.05 s blend', steep, jerk)
+                  for jerk in (default, 1.05 * peak_jerk(steep))]
     for robot, name, motion, jerk in cases:
-        length = seconds if name == 'multi-sine' else (
+        length = seconds if name in ('multi-sine', "arm's cycle") else (
             min(seconds, motion.period) if quick else 3 * motion.period)
         run = _run(robot, motion, length, max_jerk=jerk)
         published = _rms_max(_published_errors(run))
         immediate = _rms_max(_immediate_errors(run))
         events = _events(run)
-        headline[f'{robot}/{name}'] = {'published': published, 'immediate': immediate,
-                                       'events': events, 'seconds': length}
+        # The cases that differ by the bound alone name it in their key.
+        key = name if name not in ("arm's cycle", '2 rad/s², 0.05 s blend') else (
+            f'{name}, max_jerk {jerk:.0f}')
+        headline[f'{robot}/{key}'] = {
+            'published': published, 'immediate': immediate, 'events': events,
+            'settled_beyond': run['settled_beyond'], 'seconds': length}
         rows.append([common.ROBOT_LABELS[robot], name, f'{length:.0f}', f'{jerk:.1f}',
                      f'{common.fmt(published[0], 3)} / {common.fmt(published[1], 2)}',
                      f'{common.fmt(published[2], 4)} / {common.fmt(published[3], 3)}',
                      f'{common.fmt(immediate[0], 3)} / {common.fmt(immediate[2], 4)}',
-                     str(events)])
+                     str(events), str(run['settled_beyond'])])
     table = common.md_table(
         ['robot', 'motion', 's', 'max_jerk', 'published F RMS / max (N)',
-         'published M RMS / max (N·m)', 'immediate F / M RMS', 'false events'], rows,
-        'llrrrrrr')
+         'published M RMS / max (N·m)', 'immediate F / M RMS', 'false events',
+         'settled samples beyond'], rows, 'llrrrrrrr')
     return table, headline
 
 
@@ -323,7 +345,10 @@ def run(out, figures, facts, quick: bool = False) -> dict:
         'multi-sine motion: RMS ≤ 0.06 N and ≤ 0.012 N·m. "immediate": the causal '
         'compensation the immediate check judges. `max_jerk`: the jerk bound configured for '
         "the motion (the faster cycles' peak jerk is 2 a / blend, 2x and 3x the seed's "
-        "17.5 rad/s³). False events at the seed's thresholds (0.4923 N, 0.05 N·m).\n",
+        "17.5 rad/s³; the arm's cycle 48 rad/s³, the 2 rad/s² cycle 80 rad/s³). False events "
+        "at the seed's thresholds (0.4923 N, 0.05 N·m, both robots); 'settled samples beyond': "
+        'the samples the settled check found beyond its own widened thresholds (where it is '
+        "0, every false event is the immediate check's: a motion beyond `max_jerk`).\n",
         published,
         "\n### Detection latency, paper robot, seed's cycle, 500 Hz\n",
         'Pushes into link 2 or 3 across the cycle (moving, braking, holding), raised-cosine '

@@ -157,7 +157,7 @@ def _closing(headlines: dict) -> str:
     if estimation:
         h = estimation['headline']
         for key, figures in h['published'].items():
-            robot, motion = key.split('/')
+            robot, motion = key.split('/', 1)
             f_rms, _, m_rms, _ = figures['published']
             lines.append(
                 f'- Published compensated wrench, {common.ROBOT_LABELS[robot]}, {motion}: RMS '

@@ -404,6 +404,65 @@ def _pattern(offsets: np.ndarray, period: float) -> tuple:
     return tuple(np.rint(offsets * (1000.0 / period)).astype(int).tolist())
 
 
+@dataclass(frozen=True)
+class _CentredWindow:
+    """
+    A centred window's fit and the jerk steps whose evidence bounds its error.
+
+    Attributes
+    ----------
+    operator : numpy.ndarray
+        (3 + m + k, M) the window's M samples (the estimate's are the last m) to the fit's
+        coefficients (value, slope, half the curvature), its residual, and each of k jerk
+        steps' evidence: first the ``own`` ones, seen against the estimate's own fit, then
+        the same steps against a quadratic over all M samples.
+    steps : int
+        Row of the first step's evidence (3 + m).
+    norm : float
+        ‖w‖ of the slope, 1/s.
+    gains : numpy.ndarray
+        (k,) |g / ‖u‖| of each step, 1/s.
+    both : numpy.ndarray
+        (k,) the noise of the estimate and of the step's measurement per unit σ, 1/s: in
+        quadrature for the own steps (independent), in full for the others.
+    own : int
+        Steps seen against the estimate's own fit.
+
+    """
+
+    operator: np.ndarray
+    steps: int
+    norm: float
+    gains: np.ndarray
+    both: np.ndarray
+    own: int
+
+
+def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
+    """Fit the samples ``offsets[older:]`` (s) and find the jerk steps of the window."""
+    inner = offsets[older:]
+    weights = fit_weights(inner, 2)
+    slope = weights[1]
+    norm = float(np.linalg.norm(slope))
+    shapes, gains = step_shapes(inner, slope)
+    both = np.sqrt(gains * gains + norm * norm)
+    own = len(gains)
+    residual = np.eye(len(inner)) - np.vander(inner, 3, increasing=True) @ weights
+    if older:
+        # The same steps against a quadratic pinned by the older samples too: about twice
+        # the evidence for a step at the stamp, but the estimate's noise is no longer
+        # independent of it.
+        history, history_gains = step_shapes(offsets, np.concatenate((np.zeros(older), slope)))
+        gains = np.concatenate((gains, history_gains))
+        both = np.concatenate((both, np.abs(history_gains) + norm))
+    operator = np.zeros((3 + len(inner) + len(gains), len(offsets)))
+    operator[:3 + len(inner) + own, older:] = np.concatenate((weights, residual, shapes))
+    if older:
+        operator[3 + len(inner) + own:] = history
+    return _CentredWindow(operator=operator, steps=3 + len(inner), norm=norm,
+                          gains=np.abs(gains), both=both, own=own)
+
+
 class JointStateBuffer:
     """
     Buffer of one robot's joint states; answers "what was the state at stamp t?".
@@ -590,34 +649,30 @@ class JointStateBuffer:
         self._order_cache = (names, order)
         return order
 
-    def _weights(self, offsets: np.ndarray, order: int, causal: bool) -> tuple:
+    def _weights(self, offsets: np.ndarray, order: int) -> tuple:
         """
-        Return fit weights, the slope's jerk gain or step shapes, and ‖w‖; cached.
+        Return the causal fit's weights (order + 1, m), its slope's jerk gain (s) and ‖w‖.
 
-        The weights are (order + 1, m); the second item is the causal slope's jerk gain (s)
-        or, centred, its jerk steps' shapes and gains (:func:`step_shapes`).
-
-        Windows of one geometry (offsets to a thousandth of a period) share them.
+        Windows of one geometry (offsets to a thousandth of a period) share them (cached).
         """
-        key = (order, causal) + _pattern(offsets, self._windows.period)
+        key = (order,) + _pattern(offsets, self._windows.period)
         cached = self._weights_cache.get(key)
         if cached is None:
             if len(self._weights_cache) > 256:
                 self._weights_cache.clear()
             weights = fit_weights(offsets, order)
-            cached = (weights, jerk_gain(offsets, weights[1]) if causal
-                      else step_shapes(offsets, weights[1]), float(np.linalg.norm(weights[1])))
+            cached = (weights, jerk_gain(offsets, weights[1]), float(np.linalg.norm(weights[1])))
             self._weights_cache[key] = cached
         return cached
 
-    def _history_shapes(self, offsets: np.ndarray, older: int, slope: np.ndarray) -> tuple:
-        """Step shapes over a window ``older`` samples longer than the estimate's; cached."""
-        key = ('history', older) + _pattern(offsets, self._windows.period)
+    def _centred_window(self, offsets: np.ndarray, older: int) -> _CentredWindow:
+        """Return the centred fit over ``offsets[older:]`` and its steps' shapes; cached."""
+        key = ('centred', older) + _pattern(offsets, self._windows.period)
         cached = self._weights_cache.get(key)
         if cached is None:
             if len(self._weights_cache) > 256:
                 self._weights_cache.clear()
-            cached = step_shapes(offsets, np.concatenate((np.zeros(older), slope)))
+            cached = _centred_window(offsets, older)
             self._weights_cache[key] = cached
         return cached
 
@@ -642,7 +697,7 @@ class JointStateBuffer:
             return None, 'joint-state history warming up (q̈ not yet bounded)'
         count = windows.causal_samples
         offsets = velocities.stamps[-count:] - self.latest_stamp
-        weights, gain, norm = self._weights(offsets, windows.causal_order, causal=True)
+        weights, gain, norm = self._weights(offsets, windows.causal_order)
         fitted = weights[:2] @ velocities.values[-count:]
         noise = norm * self._noise
         bound = self.config.max_jerk * gain + 3.0 * noise
@@ -721,67 +776,32 @@ class JointStateBuffer:
             return None, 'joint-state history too short around the stamp'
         if hi > len(v_stamps):
             return None, 'joint states do not reach the look-ahead past the stamp yet'
-        offsets = v_stamps[lo:hi] - stamp
-        weights, (shapes, gains), norm = self._weights(offsets, 2, causal=False)
-        values = velocities.values[lo:hi]
-        coefficients = weights @ values
-        residual = values - np.vander(offsets, 3, increasing=True) @ coefficients
-        # The residual along each jerk step's shape: the evidence of a step there.
-        evidence = shapes @ residual
+        # A look-ahead more of the past, where there is one, for the evidence of jerk steps.
+        start = max(int(v_stamps.searchsorted(stamp - 2.0 * lookahead - slack)), 0)
+        window = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
+        # One product gives the fit, its residual and the evidence of each jerk step (the
+        # residual along the step's shape).
+        result = window.operator @ velocities.values[start:hi]
+        coefficients, residual = result[:3], result[3:window.steps]
+        evidence = np.abs(result[window.steps:])
         # The spread of what the likeliest step leaves measures the noise; the stream's
         # noise is the floor.
-        left = np.einsum('ij,ij->j', residual, residual) - np.max(evidence * evidence, axis=0)
-        dof = len(offsets) - 4
+        likeliest = np.max(evidence[:window.own], axis=0)
+        left = np.sum(residual * residual, axis=0) - likeliest * likeliest
+        dof = len(residual) - 4
         spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0
         sigma = np.maximum(spread, self._noise)
-        noise = norm * sigma
-        level = self.config.step_evidence
-        bound = np.maximum(3.0 * noise, _step_bound(gains, evidence, sigma, norm, level, True))
-        start = max(int(v_stamps.searchsorted(stamp - 2.0 * lookahead - slack)), 0)
-        if start < lo:
-            # The same steps against a quadratic pinned by a look-ahead more of the past:
-            # twice the evidence for a step at the stamp.
-            offsets = v_stamps[start:hi] - stamp
-            shapes, gains = self._history_shapes(offsets, lo - start, weights[1])
-            evidence = shapes @ velocities.values[start:hi]
-            bound = np.maximum(bound, _step_bound(gains, evidence, sigma, norm, level, False))
+        noise = window.norm * sigma
+        bound = 3.0 * noise
+        real = evidence > self.config.step_evidence * sigma
+        if real.any():
+            # The worst error of a step that stands out of the noise: its own, measured,
+            # plus 3σ of the estimate's noise and of the measurement's.
+            steps = window.gains[:, None] * evidence + 3.0 * window.both[:, None] * sigma
+            bound = np.maximum(bound, np.max(np.where(real, steps, 0.0), axis=0))
         ddq = coefficients[1]
         return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=coefficients[0],
                               ddq=ddq, ddq_uncertainty=bound, ddq_noise=noise), None
-
-
-def _step_bound(gains: np.ndarray, evidence: np.ndarray, sigma: np.ndarray, norm: float,
-                level: float, independent: bool) -> np.ndarray:
-    """
-    Bound the q̈ error of the jerk steps that stand out of the noise, rad/s^2.
-
-    Parameters
-    ----------
-    gains : numpy.ndarray
-        (k,) the steps' gains g / ‖u‖ (:func:`step_shapes`), 1/s.
-    evidence : numpy.ndarray
-        (k, n) the residual along each step's shape, per joint, rad/s.
-    sigma : numpy.ndarray
-        (n,) noise of one q̇ sample, rad/s.
-    norm : float
-        ‖w‖ of the estimate's slope, 1/s.
-    level : float
-        Evidence, in σ, from which a step is taken as real.
-    independent : bool
-        The evidence comes from the estimate's own fit (its noise independent of the
-        estimate's): the two 3σ add in quadrature, else in full.
-
-    Returns
-    -------
-    numpy.ndarray
-        (n,) per joint: the largest |g / ‖u‖| |S| + 3σ (noise of both) over the steps of
-        evidence |S| > level σ; 0 where there is none.
-
-    """
-    gains = np.abs(gains)[:, None]
-    both = np.sqrt(gains * gains + norm * norm) if independent else gains + norm
-    steps = gains * np.abs(evidence) + 3.0 * sigma * both
-    return np.max(np.where(np.abs(evidence) > level * sigma, steps, 0.0), axis=0)
 
 
 def _interpolate(series: _Series, stamp: float, ddq: Optional[np.ndarray] = None
