@@ -19,7 +19,11 @@ Two estimates are offered:
   causal fit lags a constant jerk); the look-ahead is the shortest that brings its noise
   down to ``settled_noise``. Its bound is measured, not assumed: 3σ‖w‖ for the noise, and,
   where the residual shows a step of the jerk (a corner of an acceleration ramp) standing
-  out of the noise, the slope error that step causes (:func:`step_shapes`).
+  out of the noise, the q̈ error that step causes (:func:`step_shapes`), seen over the
+  window and over a window a look-ahead longer into the past (twice the evidence). A
+  corner of a ramp errs by up to about 0.2 ΔJ L (ΔJ the step, L the look-ahead), 0.19
+  rad/s² for 48 rad/s³ over ±20 ms: many times the noise, which is why the settled
+  check, judging near the nominal thresholds, needs it.
 
 Past the newest joint state q̈ is held: its error grows by at most J × age.
 """
@@ -67,11 +71,12 @@ class JointStateConfig:
         Longest causal window considered, in samples.
     step_evidence : float
         Residual component along a jerk step's shape, in σ of the noise, from which the
-        centred bound takes the step as real (:func:`step_shapes`). On smooth motion the
-        largest of a window's components (about two per sample, strongly correlated)
-        exceeds 4σ on about one stamp in a thousand per joint; a step below it errs by less
-        than 4σ times the shape's gain (at 500 Hz, σ 2e-4 rad/s: 0.06 rad/s², against the
-        noise bound's 0.012).
+        centred bound takes the step as real (:func:`step_shapes`). Lower catches fainter
+        steps and widens the bound on smooth motion more often: at 3, noise alone passes it
+        somewhere in a 500 Hz window (both scans) on 1-4 % of the stamps per joint, whose
+        bound is then several times 3σ‖w‖; a step below it errs by at most 3σ times its
+        gain plus the noise (at 500 Hz, σ 2e-4 rad/s: 0.02-0.04 rad/s² against the noise
+        bound's 0.012; a 50 ms ramp's corners on a UR5-class arm stand tens of σ out).
 
     """
 
