@@ -782,7 +782,7 @@ class JointStateBuffer:
         if hi > len(v_stamps):
             return None, 'joint states do not reach the look-ahead past the stamp yet'
         # A look-ahead more of the past, where there is one, for the evidence of jerk steps.
-        start = max(int(v_stamps.searchsorted(stamp - 2.0 * lookahead - slack)), 0)
+        start = min(int(v_stamps.searchsorted(stamp - 2.0 * lookahead - slack)), lo)
         window = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
         # One product gives the fit, its residual and the evidence of each jerk step (the
         # residual along the step's shape).

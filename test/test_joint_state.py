@@ -575,3 +575,21 @@ def test_reset_forgets_everything():
     state, reason = buffer.state_at(earlier[-1])
     assert reason is None
     np.testing.assert_allclose(state.q, _quadratic(earlier[-1])[0], atol=1e-12)
+
+
+def test_centred_estimate_across_a_gap_in_the_stream():
+    # 14 ms without joint states: windows widen to two samples a side across the gap and
+    # the extra look-ahead of the past may be shorter than the estimate's own window;
+    # constant acceleration stays exact, with a finite bound.
+    buffer = JointStateBuffer(NAMES, JointStateConfig(capacity=512))
+    stamps = np.concatenate((T0 + H * np.arange(60), T0 + H * 66 + H * np.arange(30)))
+    for t in stamps:
+        q, dq = _quadratic(t)
+        assert buffer.add(t, NAMES, q, dq) is None
+    for t in stamps[50:75]:
+        state, reason = buffer.state_at(float(t), centred=True)
+        if state is not None:
+            np.testing.assert_allclose(state.ddq, A, atol=1e-6)
+            assert np.all(np.isfinite(state.ddq_uncertainty))
+        else:
+            assert 'look-ahead' in reason
