@@ -57,10 +57,11 @@ class JointStateConfig:
     settled_noise : float
         rad/s^2; 1σ noise of the centred q̈ the look-ahead is chosen for. A longer window
         is quieter but smears a step of the jerk (a corner of the acceleration profile)
-        over more of it, and the settled check judges at the nominal thresholds: 0.004
-        keeps a UR5-class arm's compensation near 0.012 N m RMS and its error at a jerk
-        corner of 5 rad/s^3 within the moment threshold; with q̇ noise of 2e-4 rad/s the
-        look-ahead is then 20 ms at 500 Hz, 16 ms at 1 kHz.
+        over more of it, and the settled check judges at the nominal thresholds: 0.0036
+        keeps a UR5-class arm's compensation near 0.011 N m RMS on a multi-sine motion
+        (0.004: 0.0123) and its error at a jerk corner of 5 rad/s^3 within the moment
+        threshold; with q̇ noise of 2e-4 rad/s the look-ahead is then 22 ms at 500 Hz,
+        17 ms at 1 kHz.
     min_side_samples : int
         Velocity samples the centred window needs on each side of its stamp (2: a quadratic
         fit over five samples, the least that leaves its residual a measure of misfit).
@@ -84,7 +85,7 @@ class JointStateConfig:
     capacity: int = 256
     max_jerk: float = 20.0
     delay: float = 0.0
-    settled_noise: float = 0.004
+    settled_noise: float = 0.0036
     min_side_samples: int = 2
     max_lookahead: float = 0.04
     max_causal_samples: int = 32
