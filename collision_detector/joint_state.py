@@ -358,7 +358,22 @@ def velocity_noise(values: np.ndarray, midpoint_velocities: bool = False) -> np.
     """
     third = np.diff(values, 3, axis=0)
     ratio = 35.0 if midpoint_velocities else 20.0
-    return 1.4826 * np.median(np.abs(third), axis=0) / math.sqrt(ratio)
+    return 1.4826 * _median(np.abs(third)) / math.sqrt(ratio)
+
+
+def _median(values: np.ndarray) -> np.ndarray:
+    """
+    Median along the first axis of finite samples, as :func:`numpy.median` gives it.
+
+    The same partition and the same mean of the two middle samples, without
+    :func:`numpy.median`'s checks for NaN, which cost several times the partition on the
+    128 samples the stream's rate and noise are measured from.
+    """
+    half = len(values) // 2
+    if len(values) % 2:
+        return np.partition(values, half, axis=0)[half]
+    ordered = np.partition(values, (half - 1, half), axis=0)
+    return 0.5 * (ordered[half - 1] + ordered[half])
 
 
 class _Series:
@@ -405,9 +420,9 @@ _RENEW_EVERY = 32
 _NOISE_SAMPLES = 128
 
 
-def _pattern(offsets: np.ndarray, period: float) -> tuple:
-    """Key of a window's geometry: offsets in thousandths of a period."""
-    return tuple(np.rint(offsets * (1000.0 / period)).astype(int).tolist())
+def _pattern(offsets: np.ndarray, period: float) -> bytes:
+    """Key of a window's geometry: offsets in thousandths of a period (their bytes)."""
+    return np.rint(offsets * (1000.0 / period)).astype(np.int64).tobytes()
 
 
 @dataclass(frozen=True)
@@ -604,7 +619,7 @@ class JointStateBuffer:
     def _derive(self):
         midpoint = self._midpoint
         self._derived_at = self._velocity_total
-        period = float(np.median(np.diff(self._positions.stamps[-_NOISE_SAMPLES:])))
+        period = float(_median(np.diff(self._positions.stamps[-_NOISE_SAMPLES:])))
         noise = velocity_noise(self._velocities.values[-_NOISE_SAMPLES:], midpoint)
         # Windows change in steps of an eighth of an octave of rate or noise: the choice
         # does not chatter with the estimates' scatter, and each is derived once.
@@ -661,7 +676,7 @@ class JointStateBuffer:
 
         Windows of one geometry (offsets to a thousandth of a period) share them (cached).
         """
-        key = (order,) + _pattern(offsets, self._windows.period)
+        key = (order, _pattern(offsets, self._windows.period))
         cached = self._weights_cache.get(key)
         if cached is None:
             if len(self._weights_cache) > 256:
@@ -673,7 +688,7 @@ class JointStateBuffer:
 
     def _centred_window(self, offsets: np.ndarray, older: int) -> _CentredWindow:
         """Return the centred fit over ``offsets[older:]`` and its steps' shapes; cached."""
-        key = ('centred', older) + _pattern(offsets, self._windows.period)
+        key = ('centred', older, _pattern(offsets, self._windows.period))
         cached = self._weights_cache.get(key)
         if cached is None:
             if len(self._weights_cache) > 256:
@@ -788,12 +803,12 @@ class JointStateBuffer:
         # One product gives the fit, its residual and the evidence of each jerk step (the
         # residual along the step's shape).
         result = window.operator @ velocities.values[start:hi]
-        coefficients, residual = result[:3], result[3:window.steps]
+        residual = result[3:window.steps]
         evidence = np.abs(result[window.steps:])
         # The spread of what the likeliest step leaves measures the noise; the stream's
         # noise is the floor.
-        likeliest = np.max(evidence[:window.own], axis=0)
-        left = np.sum(residual * residual, axis=0) - likeliest * likeliest
+        likeliest = evidence[:window.own].max(axis=0)
+        left = (residual * residual).sum(axis=0) - likeliest * likeliest
         dof = len(residual) - 4
         spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0
         sigma = np.maximum(spread, self._noise)
@@ -804,9 +819,9 @@ class JointStateBuffer:
             # The worst error of a step that stands out of the noise: its own, measured,
             # plus 3σ of the estimate's noise and of the measurement's.
             steps = window.gains[:, None] * evidence + 3.0 * window.both[:, None] * sigma
-            bound = np.maximum(bound, np.max(np.where(real, steps, 0.0), axis=0))
-        ddq = coefficients[1]
-        return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=coefficients[0],
+            bound = np.maximum(bound, np.where(real, steps, 0.0).max(axis=0))
+        ddq = result[1]
+        return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=result[0],
                               ddq=ddq, ddq_uncertainty=bound, ddq_noise=noise), None
 
 
@@ -820,9 +835,9 @@ def _interpolate(series: _Series, stamp: float, ddq: Optional[np.ndarray] = None
     """
     stamps, values = series.stamps, series.values
     k = min(max(int(stamps.searchsorted(stamp)), 1), len(stamps) - 1)
-    before, after = stamps[k - 1], stamps[k]
-    weight = (stamp - before) / (after - before)
-    value = values[k - 1] + weight * (values[k] - values[k - 1])
+    before, after = float(stamps[k - 1]), float(stamps[k])
+    first = values[k - 1]
+    value = first + ((stamp - before) / (after - before)) * (values[k] - first)
     if ddq is not None:
-        value = value - 0.5 * ddq * (stamp - before) * (after - stamp)
+        value -= (0.5 * (stamp - before) * (after - stamp)) * ddq
     return value
