@@ -586,7 +586,7 @@ class JointStateBuffer:
                            'names; velocities ignored, derived from positions')
             else:
                 velocity = np.asarray(velocities, dtype=float)[order]
-                if not np.all(np.isfinite(velocity)):
+                if not np.isfinite(velocity).all():
                     problem = 'joint state velocities are not finite; derived from positions'
                     velocity = None
         latest = self.latest_stamp
@@ -648,7 +648,7 @@ class JointStateBuffer:
         if isinstance(order, str):
             return order
         position = np.asarray(positions, dtype=float)[order]
-        if not np.all(np.isfinite(position)):
+        if not np.isfinite(position).all():
             return 'joint state positions are not finite: ' + ', '.join(
                 name for name, value in zip(self.joint_names, position)
                 if not math.isfinite(value))
@@ -789,16 +789,18 @@ class JointStateBuffer:
         # The look-ahead's span, widened where an irregular stream leaves fewer than
         # min_side_samples on a side.
         side = self.config.min_side_samples
-        lo = min(int(v_stamps.searchsorted(stamp - lookahead - slack)),
-                 int(v_stamps.searchsorted(stamp)) - side)
-        hi = max(int(v_stamps.searchsorted(stamp + lookahead + slack, side='right')),
-                 int(v_stamps.searchsorted(stamp, side='right')) + side)
+        # A look-ahead more of the past, where there is one, for the evidence of jerk steps.
+        past, first, at = v_stamps.searchsorted(
+            (stamp - 2.0 * lookahead - slack, stamp - lookahead - slack, stamp)).tolist()
+        last, after = v_stamps.searchsorted((stamp + lookahead + slack, stamp),
+                                            side='right').tolist()
+        lo = min(first, at - side)
+        hi = max(last, after + side)
         if lo < 0:
             return None, 'joint-state history too short around the stamp'
         if hi > len(v_stamps):
             return None, 'joint states do not reach the look-ahead past the stamp yet'
-        # A look-ahead more of the past, where there is one, for the evidence of jerk steps.
-        start = min(int(v_stamps.searchsorted(stamp - 2.0 * lookahead - slack)), lo)
+        start = min(past, lo)
         window = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
         # One product gives the fit, its residual and the evidence of each jerk step (the
         # residual along the step's shape).
