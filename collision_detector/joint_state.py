@@ -833,10 +833,14 @@ def _interpolate(series: _Series, stamp: float, ddq: Optional[np.ndarray] = None
     Interpolate a series at ``stamp`` inside it (s).
 
     Linear between the two samples around it, less ½ q̈ (t - t_a)(t_b - t) when q̈ is given
-    (exact for a quadratic motion).
+    (exact for a quadratic motion); at a sample's stamp (where the settled predictions are
+    made) the sample itself, which the formula gives up to round-off.
     """
     stamps, values = series.stamps, series.values
-    k = min(max(int(stamps.searchsorted(stamp)), 1), len(stamps) - 1)
+    index = int(stamps.searchsorted(stamp))
+    if index < len(stamps) and stamps[index] == stamp:
+        return values[index].copy()
+    k = min(max(index, 1), len(stamps) - 1)
     before, after = float(stamps[k - 1]), float(stamps[k])
     first = values[k - 1]
     value = first + ((stamp - before) / (after - before)) * (values[k] - first)

@@ -2,9 +2,9 @@
 Tests that the joint-state estimator's faster forms equal their definitions.
 
 The estimator computes some quantities in a cheaper form than their definition (a median
-without NaN checks, window keys as bytes, interpolation on Python floats); here each is
-compared with the definition on random data and on random irregular streams, where the
-windows differ from stamp to stamp.
+without NaN checks, window keys as bytes, interpolation on Python floats and the sample
+itself at its stamp); here each is compared with the definition on random data and on
+random irregular streams, where the windows differ from stamp to stamp.
 """
 
 from collision_detector.joint_state import _median
@@ -96,5 +96,10 @@ def test_estimates_on_irregular_streams_are_their_definitions(seed):
         expected = (q[j - 1] + weight * (q[j] - q[j - 1])
                     - 0.5 * centred.ddq * (stamp - before) * (after - stamp))
         np.testing.assert_allclose(centred.q, expected, rtol=0.0, atol=1e-14)
+        # At a sample's stamp the formula gives the sample, up to round-off.
+        at_sample, _ = buffer.state_at(float(stamps[j]), centred=True)
+        if at_sample is not None:
+            np.testing.assert_allclose(at_sample.q, q[j - 1] + 1.0 * (q[j] - q[j - 1]),
+                                       rtol=0.0, atol=1e-15)
         checked_centred += 1
     assert checked_causal > 250 and checked_centred > 200
