@@ -9,6 +9,7 @@ the payload the cell carried.
 """
 
 import dataclasses
+import os
 import subprocess
 import sys
 
@@ -302,3 +303,35 @@ def test_both_storages_read_alike(short_bags):
         assert x.stamp == y.stamp
     stamps, wrenches = a.wrench_arrays()
     assert stamps[0] > EPOCH and wrenches.shape == (stamps.size, 6)
+
+
+ONE_THREAD_PROBE = """
+import ctypes
+import numpy as np
+from collision_detector.identification import one_blas_thread
+one_blas_thread()
+np.ones((300, 300)) @ np.ones((300, 300))  # the product still right on one thread
+with open('/proc/self/maps', encoding='utf-8') as maps:
+    paths = sorted({line.split()[-1] for line in maps if 'openblas' in line.lower()})
+for path in paths:
+    library = ctypes.CDLL(path)
+    for symbol in ('scipy_openblas_get_num_threads64_', 'scipy_openblas_get_num_threads',
+                   'openblas_get_num_threads64_', 'openblas_get_num_threads'):
+        getter = getattr(library, symbol, None)
+        if getter is not None:
+            print(getter())
+            break
+"""
+
+
+def test_offline_tools_run_openblas_on_one_thread():
+    """Every OpenBLAS the process loaded (numpy's, scipy's) reports one thread afterwards."""
+    if not sys.platform.startswith('linux'):
+        pytest.skip('the loaded libraries are found in /proc/self/maps')
+    probe = subprocess.run([sys.executable, '-c', ONE_THREAD_PROBE], capture_output=True,
+                           text=True, check=True,
+                           env=dict(os.environ, OPENBLAS_NUM_THREADS='2'))
+    counts = [int(line) for line in probe.stdout.split()]
+    if not counts:
+        pytest.skip('numpy and scipy use another BLAS than OpenBLAS')
+    assert counts == [1] * len(counts)
