@@ -407,10 +407,10 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 2) -> dict:
                      f"{common.ROBOT_LABELS[r['robot']]} {verdict(quiet[r['robot']])} "
                      f"({_rate(r['after_events'], r['long'])} over {_span(r['long'])})"
                      for r in heads)
-                 + '. Where the exact model is above σ, the excess is the settled '
-                 "compensation's acceleration estimate on that motion (its look-ahead "
-                 'smears the corners of the blended profile), not the model: no '
-                 'identification removes it.\n')
+                 + ". Where the exact model is above σ, the excess is the encoders' noise "
+                 "through the settled q̇ and q̈ estimates times the arm's inertia (without "
+                 'encoder noise the exact model is within 1.2 σ on both robots), not the '
+                 'model: no identification removes it.\n')
     lines += [f'\n### Prior error ({default_length:.0f} s recording, σ_f {SIGMA_F:g} N)\n',
               f'Held-out motion {held_out:.0f} s per case (a rate of 0 is then below '
               f'{3.0 * 3600.0 / held_out:.0f} per hour at 95 %, no more).\n',
@@ -431,6 +431,8 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 2) -> dict:
         'goal_met': all(sigma_goal.values()) and all(quiet.values()),
         'after_ratio': {r['robot']: _ratio(r['after'], r['exact']) for r in heads},
         'before_ratio': {r['robot']: _ratio(r['before'], r['exact']) for r in heads},
-        'seconds': {r['robot']: r['seconds'] for r in heads}}
+        'seconds': {r['robot']: r['seconds'] for r in heads},
+        # The raw figures, kept in sections/calibration.json.
+        'results': heads + list(results)}
     return {'markdown': '\n'.join(lines) + '\n', 'headline': headline_figures,
             'results': heads + list(results)}
