@@ -73,11 +73,13 @@ class JointStateConfig:
     step_evidence : float
         Residual component along a jerk step's shape, in σ of the noise, from which the
         centred bound takes the step as real (:func:`step_shapes`). Lower catches fainter
-        steps and widens the bound on smooth motion more often: at 3, noise alone passes it
-        somewhere in a 500 Hz window (both scans) on 1-4 % of the stamps per joint, whose
-        bound is then several times 3σ‖w‖; a step below it errs by at most 3σ times its
-        gain plus the noise (at 500 Hz, σ 2e-4 rad/s: 0.02-0.04 rad/s² against the noise
-        bound's 0.012; a 50 ms ramp's corners on a UR5-class arm stand tens of σ out).
+        steps and widens the bound on smooth motion more often: at 2.5, noise alone passes
+        it somewhere in a 500 Hz window (both scans) on 5-11 % of the stamps per joint
+        (at 3: 1-4 %), whose bound is then several times 3σ‖w‖; a step below it errs by at
+        most 2.5σ times its gain plus the noise (at 500 Hz, σ 2e-4 rad/s: about 0.02-0.03
+        rad/s² against the noise bound's 0.012). At 3 those faint steps (the corners of
+        150 ms ramps at 16 rad/s^3 on a UR5-class arm) gave 48 false events per hour at the
+        seed's thresholds with the exact model; at 2.5, none in 20 minutes.
 
     """
 
@@ -89,7 +91,7 @@ class JointStateConfig:
     min_side_samples: int = 2
     max_lookahead: float = 0.04
     max_causal_samples: int = 32
-    step_evidence: float = 3.0
+    step_evidence: float = 2.5
 
 
 @dataclass(frozen=True)

@@ -272,11 +272,11 @@ def test_centred_estimate_is_exact_for_a_constant_jerk_and_its_noise_matches_the
     assert np.all(measured < 1.3 * theory) and np.all(measured > theory / 1.3)
     assert np.all(np.abs(np.mean(errors, axis=0)) < 0.2 * theory)
     # Smooth motion: the bound is the noise's 3σ‖w‖, but where noise alone mimics a jerk
-    # step (3σ of evidence, scanned over the window's step times).
+    # step (2.5σ of evidence, scanned over the window's step times: about one stamp in ten).
     bounds = np.array([buffer.state_at(float(t), centred=True)[0].ddq_uncertainty
                        for t in stamps[40:-40]]) / (3.0 * theory)
     assert np.all(np.abs(np.median(bounds, axis=0) - 1.0) < 0.15)
-    assert np.all(np.mean(bounds > 1.5, axis=0) < 0.06)
+    assert np.all(np.mean(bounds > 1.5, axis=0) < 0.15)
 
 
 _REGULAR = H * np.arange(-10.0, 11.0)

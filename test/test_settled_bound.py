@@ -67,7 +67,7 @@ def test_no_false_event_on_the_six_dof_cycle_with_the_exact_model(six_dof_params
     median = np.median(moments, axis=0)
     assert np.all(median < 0.07)
     assert np.max(moments) > 4.0 * np.max(median)
-    assert np.mean(np.any(moments > 2.0 * median, axis=1)) < 0.25
+    assert np.mean(np.any(moments > 2.0 * median, axis=1)) < 0.3
 
 
 def test_small_push_on_the_six_dof_cycle_is_caught_by_the_settled_stage(six_dof_params):
