@@ -29,8 +29,9 @@
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- The offline tools read bags with rosbags, for which rosdep has no key:
-       pip install rosbags==0.11.9 (scripts/requirements.txt). -->
+  <!-- The offline tools read bags with rosbags and limit BLAS threads with threadpoolctl,
+       for which rosdep has no key: pip install rosbags==0.11.9 and
+       pip install threadpoolctl==3.8.0 (scripts/requirements.txt). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -16,7 +16,7 @@ setup(
         (os.path.join('share', package_name, 'config'),
          glob('config/*.yaml') + glob('config/*.urdf')),
     ],
-    install_requires=['setuptools', 'rosbags', 'scipy'],
+    install_requires=['setuptools', 'rosbags', 'scipy', 'threadpoolctl'],
     zip_safe=True,
     maintainer='collision_detector maintainers',
     maintainer_email='maintainers@users.noreply.example.com',

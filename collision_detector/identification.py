@@ -68,34 +68,18 @@ AXES = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
 
 def one_blas_thread():
     """
-    Make numpy's and scipy's OpenBLAS use one thread in this process (offline tools only).
+    Make numpy's and scipy's BLAS use one thread in this process (offline tools only).
 
     On a machine with other load, OpenBLAS's threads spin waiting for each other: measured
     here at a load of 2 on 2 cores, the fit's 72 000 x 60 weighted product took 286 ms on 2
     threads against 46 ms on one, a 60 x 60 ``eigh`` 24 ms against 0.5 ms. One thread
-    gives up at most a second core's speed-up on an idle machine. Linux (the loaded
-    libraries from ``/proc/self/maps``); elsewhere, or with another BLAS, nothing changes.
+    gives up at most a second core's speed-up on an idle machine. threadpoolctl finds every
+    BLAS the process has loaded (scipy's own included once imported) and sets it.
     """
-    import ctypes
+    import scipy.linalg  # noqa: F401 (loads scipy's own BLAS, so that it is limited too)
+    from threadpoolctl import threadpool_limits
 
-    import scipy.linalg  # noqa: F401 (loads scipy's own OpenBLAS, so that it is found)
-
-    try:
-        with open('/proc/self/maps', encoding='utf-8') as maps:
-            paths = sorted({line.split()[-1] for line in maps if 'openblas' in line.lower()})
-    except OSError:
-        return
-    for path in paths:
-        try:
-            library = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for symbol in ('scipy_openblas_set_num_threads64_', 'scipy_openblas_set_num_threads',
-                       'openblas_set_num_threads64_', 'openblas_set_num_threads'):
-            setter = getattr(library, symbol, None)
-            if setter is not None:
-                setter(1)
-                break
+    threadpool_limits(limits=1, user_api='blas')
 
 
 class IdentificationError(ValueError):

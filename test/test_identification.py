@@ -306,32 +306,22 @@ def test_both_storages_read_alike(short_bags):
 
 
 ONE_THREAD_PROBE = """
-import ctypes
 import numpy as np
+from threadpoolctl import threadpool_info
 from collision_detector.identification import one_blas_thread
 one_blas_thread()
-np.ones((300, 300)) @ np.ones((300, 300))  # the product still right on one thread
-with open('/proc/self/maps', encoding='utf-8') as maps:
-    paths = sorted({line.split()[-1] for line in maps if 'openblas' in line.lower()})
-for path in paths:
-    library = ctypes.CDLL(path)
-    for symbol in ('scipy_openblas_get_num_threads64_', 'scipy_openblas_get_num_threads',
-                   'openblas_get_num_threads64_', 'openblas_get_num_threads'):
-        getter = getattr(library, symbol, None)
-        if getter is not None:
-            print(getter())
-            break
+assert np.allclose(np.ones((300, 300)) @ np.ones((300, 300)), 300.0)  # still right
+for pool in threadpool_info():
+    if pool['user_api'] == 'blas':
+        print(pool['internal_api'], pool['num_threads'])
 """
 
 
-def test_offline_tools_run_openblas_on_one_thread():
-    """Every OpenBLAS the process loaded (numpy's, scipy's) reports one thread afterwards."""
-    if not sys.platform.startswith('linux'):
-        pytest.skip('the loaded libraries are found in /proc/self/maps')
+def test_offline_tools_run_blas_on_one_thread():
+    """Every BLAS the process loaded (numpy's, scipy's) reports one thread afterwards."""
     probe = subprocess.run([sys.executable, '-c', ONE_THREAD_PROBE], capture_output=True,
                            text=True, check=True,
                            env=dict(os.environ, OPENBLAS_NUM_THREADS='2'))
-    counts = [int(line) for line in probe.stdout.split()]
-    if not counts:
-        pytest.skip('numpy and scipy use another BLAS than OpenBLAS')
-    assert counts == [1] * len(counts)
+    pools = [line.split() for line in probe.stdout.splitlines()]
+    assert pools, 'no BLAS found in the process'
+    assert [int(threads) for _, threads in pools] == [1] * len(pools)

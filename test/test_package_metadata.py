@@ -20,7 +20,7 @@ ROSDEP_KEY = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'pytest': 'pytho
               'hypothesis': 'python3-hypothesis', 'pinocchio': 'pinocchio',
               'scipy': 'python3-scipy', 'matplotlib': 'python3-matplotlib'}
 # Python modules rosdep has no key for (installed with pip).
-PIP_ONLY = {'rosbags'}
+PIP_ONLY = {'rosbags', 'threadpoolctl'}
 # Part of this repository: the package, the benchmarks, and the tests' own modules.
 LOCAL = {'collision_detector', 'bench'} | {path.stem for path in (REPO_ROOT / 'test').glob('*.py')}
 
