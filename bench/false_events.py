@@ -50,9 +50,10 @@ def main(argv=None) -> int:
             worst = max(np.max(np.abs(c[3:]) / delta_m) for c in settled)
             print(f'onset at {event[1] - start:8.3f} s: immediate |c|/threshold '
                   f'{np.round(immediate, 2)}, settled max |m|/δ_m {worst:.2f}')
-    print(f'{args.robot}: {onsets} false events in {args.seconds:g} s '
-          f'({3600.0 * onsets / args.seconds:.0f}/h; 0 bounds it below '
-          f'{3.0 * 3600.0 / args.seconds:.0f}/h at 95 %), {time.monotonic() - began:.0f} s')
+    rate = (f'{3600.0 * onsets / args.seconds:.1f}/h' if onsets else
+            f'below {3.0 * 3600.0 / args.seconds:.0f}/h at 95 %')
+    print(f'{args.robot}: {onsets} false events in {args.seconds:g} s ({rate}), '
+          f'{time.monotonic() - began:.0f} s')
     return 0
 
 

@@ -79,7 +79,8 @@ class JointStateConfig:
         most 2.5σ times its gain plus the noise (at 500 Hz, σ 2e-4 rad/s: about 0.02-0.03
         rad/s² against the noise bound's 0.012). At 3 those faint steps (the corners of
         150 ms ramps at 16 rad/s^3 on a UR5-class arm) gave 48 false events per hour at the
-        seed's thresholds with the exact model; at 2.5, none in 20 minutes.
+        seed's thresholds with the exact model; at 2.5, 4 in an hour (each a moment axis
+        settled 1.7-2.3 δ_m out: a step fainter still).
 
     """
 
