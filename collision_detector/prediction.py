@@ -53,10 +53,9 @@ class Prediction:
         (6,) predicted [force (N), moment about the sensor origin (N m)], sensor frame.
     widening : numpy.ndarray
         (6,) threshold widening for the q̈ uncertainty, N and N m.
-    q : numpy.ndarray
-        (n,) joint positions, rad.
     state : KinematicState
-        The state it was predicted from (causal for immediate, centred for settled ones).
+        The state it was predicted from (causal for immediate, centred for settled ones);
+        its ``q`` (rad) is where the poses are.
     payload_map : numpy.ndarray or None
         (6, 10) sensitivity of ``load`` to the payload's dynamic parameters
         (:meth:`RobotDynamics.sensor_wrench_and_payload_map`; the load is linear in them),
@@ -83,7 +82,6 @@ class Prediction:
     stamp: float
     load: np.ndarray
     widening: np.ndarray
-    q: np.ndarray
     state: KinematicState
     payload_map: Optional[np.ndarray] = None
     poses: Optional[np.ndarray] = None
@@ -194,7 +192,7 @@ class LoadPredictor:
             prediction.path = prediction.drift = None
         if self._immediate:
             newest = self._immediate[-1]
-            newest.sensitivity = np.abs(self.dynamics.acceleration_map(newest.q))
+            newest.sensitivity = np.abs(self.dynamics.acceleration_map(newest.state.q))
             newest.growth = None
         if np.isfinite(stamp) and change.any():
             self._payload_changes.append((stamp, change))
@@ -247,7 +245,7 @@ class LoadPredictor:
         sensitivity = np.abs(accel)
         self._immediate.append(Prediction(
             stamp=stamp, load=bias + accel @ state.ddq, widening=_widening(sensitivity, state),
-            q=state.q, state=state, sensitivity=sensitivity))
+            state=state, sensitivity=sensitivity))
         self._settle_up_to(stamp - joints.lookahead + joints.tolerance)
         return problem
 
@@ -263,8 +261,8 @@ class LoadPredictor:
                 # load is evaluated anew: the centred q̇ differs from the causal one.
                 self._settled.append(Prediction(
                     stamp=stamp, load=self.dynamics.sensor_wrench(state.q, state.dq, state.ddq),
-                    widening=_widening(self._immediate[-1].sensitivity, state), q=state.q,
-                    state=state, twin=self._immediate_at(stamp)))
+                    widening=_widening(self._immediate[-1].sensitivity, state), state=state,
+                    twin=self._immediate_at(stamp)))
 
     def _immediate_at(self, stamp: float) -> Optional[Prediction]:
         """Return the immediate prediction made at ``stamp`` (s), if still buffered."""
@@ -372,35 +370,15 @@ class LoadPredictor:
                                  - load) / _POSITION_STEP
         return np.abs(to_velocity), np.abs(to_position)
 
-    def settled(self, stamp: float) -> Optional[Tuple[np.ndarray, np.ndarray, Prediction]]:
-        """
-        Settled load, widening and nearest prediction at a wrench stamp.
-
-        Returns
-        -------
-        tuple or None
-            (6,) load, (6,) widening and the nearest :class:`Prediction` (whose poses serve
-            the localizer); None when the stamp is outside the settled predictions.
-
-        """
-        settled = self._settled
-        if len(settled) < 2 or not settled[0].stamp <= stamp <= settled[-1].stamp:
-            return None
-        # The sample usually sits between the two oldest predictions still needed.
-        while len(settled) > 2 and settled[1].stamp <= stamp:
-            settled.popleft()
-        before, after = settled[0], settled[1]
-        load, widening = self._between(before, after, stamp)
-        nearest = before if stamp - before.stamp <= after.stamp - stamp else after
-        return load, widening, nearest
-
     def settled_many(self, stamps: Sequence[float]
                      ) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """
-        Settled loads and widenings at ascending wrench stamps, as :meth:`settled` each.
+        Settled loads and widenings at ascending wrench stamps.
 
-        The stamps between the same two predictions (all of one joint-state period) are
-        interpolated together. The predictions they need stay buffered
+        Each is interpolated between the last settled prediction at or before it and the
+        next (or the last two, for the newest stamps). The stamps between the same two
+        predictions (all of one joint-state period) are interpolated together. The
+        predictions they need stay buffered
         (:meth:`settled_poses` is asked next).
 
         Returns
@@ -426,8 +404,8 @@ class LoadPredictor:
             if not settled[0].stamp <= stamps[i] <= settled[last].stamp:
                 i += 1
                 continue
-            # As :meth:`settled`: from the last prediction at or before the stamp (the
-            # last two for the newest stamps), and every stamp before the next one.
+            # From the last prediction at or before the stamp (the last two for the newest
+            # stamps), and every stamp before the next one.
             while j < last - 1 and settled[j + 1].stamp <= stamps[i]:
                 j += 1
             before, after = settled[j], settled[j + 1]
@@ -480,6 +458,6 @@ class LoadPredictor:
     def poses(self, prediction: Prediction) -> np.ndarray:
         """Link placements (n + 1, 4, 4) in the sensor frame at a prediction's stamp."""
         if prediction.poses is None:
-            prediction.poses = (self.dynamics.sensor_M_links(prediction.q)
+            prediction.poses = (self.dynamics.sensor_M_links(prediction.state.q)
                                 if prediction.twin is None else self.poses(prediction.twin))
         return prediction.poses

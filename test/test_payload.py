@@ -171,7 +171,9 @@ def test_settled_loads_taken_together_are_those_taken_one_by_one():
     inside, loads, widenings = batch.settled_many(stamps)
     assert inside.all()
     for stamp, load, widening in zip(stamps, loads, widenings):
-        expected_load, expected_widening, _ = single.settled(stamp)
+        one, expected_loads, expected_widenings = single.settled_many([stamp])
+        assert one.all()
+        expected_load, expected_widening = expected_loads[0], expected_widenings[0]
         np.testing.assert_allclose(load, expected_load, rtol=0, atol=1e-12)
         np.testing.assert_allclose(widening, expected_widening, rtol=0, atol=1e-12)
     # The payload change is in it: samples before it are predicted without the tool.
