@@ -97,10 +97,15 @@ def judge(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndarray,
         release band ±release_ratio × thresholds.
 
     """
+    return _judged(compensated.tolist(), thresholds.tolist(), nominal.tolist(), release_ratio)
+
+
+def _judged(values: list, limits: list, units: list, release_ratio: float
+            ) -> Tuple[float, bool]:
+    """:func:`judge` on lists of six floats."""
     excess, calm = -math.inf, True
     # A plain loop over six floats costs less than numpy's calls on so small arrays.
-    for value, threshold, unit in zip(compensated.tolist(), thresholds.tolist(),
-                                      nominal.tolist()):
+    for value, threshold, unit in zip(values, limits, units):
         magnitude = abs(value)
         beyond = (magnitude - threshold) / unit
         if beyond > excess:
@@ -121,9 +126,11 @@ def judge_many(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndar
         Per wrench, the excess and whether it lies inside the release band.
 
     """
-    magnitude = np.abs(compensated)
-    return (((magnitude - thresholds) / nominal).max(axis=1).tolist(),
-            ((magnitude / thresholds).max(axis=1) < release_ratio).tolist())
+    units = nominal.tolist()
+    # A few wrenches per joint state: the loop costs less than numpy's reductions on them.
+    judged = [_judged(values, limits, units, release_ratio)
+              for values, limits in zip(compensated.tolist(), thresholds.tolist())]
+    return [excess for excess, _ in judged], [calm for _, calm in judged]
 
 
 class _Stream:

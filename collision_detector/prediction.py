@@ -29,6 +29,7 @@ sample stamped before the change, still waiting for its settled prediction, is j
 the payload it was measured with.
 """
 
+import bisect
 from collections import deque
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
@@ -65,9 +66,11 @@ class Prediction:
     sensitivity : numpy.ndarray or None
         (6, n) |B|, N and N m per rad/s^2 (immediate predictions only).
     path : numpy.ndarray or None
-        (2, 6) coefficients (N/s, N/s², N m likewise) of age and age² of the load along the
-        held-q̈ motion (a parabola through the load, at half the timeout and at the
-        timeout), computed when first asked for.
+        (3, 12) coefficients of 1, age and age² of the load (N, N/s, N/s², N m likewise)
+        along the held-q̈ motion (a parabola through the load, at half the timeout and at
+        the timeout), then of the widening before the drift of q̇ and q (``widening``, its
+        growth under the jerk bound per s of age, 0); computed when first asked for, so
+        that a wrench sample's load and widening are one product.
     growth : numpy.ndarray or None
         (6,) row sums of |B| (``sensitivity``), the widening's growth per rad/s³ of jerk
         and s of age, computed when first asked for.
@@ -112,6 +115,22 @@ def _widening(sensitivity: np.ndarray, state: KinematicState) -> np.ndarray:
     return sensitivity @ motion + 3.0 * np.sqrt((sensitivity * sensitivity) @ (noise * noise))
 
 
+def _held_nodes(span: float) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Weights of the held-q̈ path's nodes at ages T/2 and T (T = ``span``, s).
+
+    Returns the map (4, 3) from (q, q̇, q̈) to q + q̇ a + q̈ a²/2 at both ages, then
+    q̇ + q̈ a at both, and the Lagrange parabola on the loads at 0, T/2, T as c1 a + c2 a²
+    ((2, 3): rows c1, c2).
+    """
+    ages = np.array((0.5 * span, span))
+    ones = np.ones(2)
+    return (np.vstack((np.column_stack((ones, ages, 0.5 * ages * ages)),
+                       np.column_stack((np.zeros(2), ones, ages)))),
+            np.array(((-3.0 / span, 4.0 / span, -1.0 / span),
+                      (2.0 / span ** 2, -4.0 / span ** 2, 2.0 / span ** 2))))
+
+
 class LoadPredictor:
     """
     Joint states in, predicted sensor load at any wrench stamp out.
@@ -134,6 +153,8 @@ class LoadPredictor:
         # (stamp, change of the payload's parameters): samples stamped at or before a
         # change were measured with the payload before it.
         self._payload_changes: deque = deque()
+        # (timeout (s), the held path's weights): see _path.
+        self._nodes: tuple = (None,)
 
     @property
     def config(self) -> JointStateConfig:
@@ -143,6 +164,10 @@ class LoadPredictor:
     def reconfigure(self, config: JointStateConfig):
         """Take new joint-state settings at run time (the buffer's capacity is kept)."""
         self._joints.configure(config)
+        for prediction in self._immediate:
+            if prediction.path is not None:
+                # The widening grows under the new jerk bound from the next sample on.
+                prediction.path[1, 6:] = prediction.growth * config.max_jerk
 
     @property
     def lookahead(self) -> float:
@@ -252,8 +277,7 @@ class LoadPredictor:
     def _settle_up_to(self, horizon: float):
         """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
         stamps = self._joints.stamps
-        start = int(np.searchsorted(stamps, self.settled_until, side='right'))
-        stop = int(np.searchsorted(stamps, horizon, side='right'))
+        start, stop = stamps.searchsorted((self.settled_until, horizon), side='right').tolist()
         for stamp in stamps[start:stop].tolist():
             state, _ = self._joints.state_at(stamp, centred=True)
             if state is not None:
@@ -266,7 +290,12 @@ class LoadPredictor:
 
     def _immediate_at(self, stamp: float) -> Optional[Prediction]:
         """Return the immediate prediction made at ``stamp`` (s), if still buffered."""
-        for prediction in reversed(self._immediate):
+        immediate = self._immediate
+        # Where it is when every joint state since made one (the usual case).
+        back = len(self._joints.stamps) - int(self._joints.stamps.searchsorted(stamp))
+        if 0 < back <= len(immediate) and immediate[-back].stamp == stamp:
+            return immediate[-back]
+        for prediction in reversed(immediate):
             if prediction.stamp <= stamp:
                 return prediction if prediction.stamp == stamp else None
         return None
@@ -290,22 +319,17 @@ class LoadPredictor:
         age = stamp - joints.latest_stamp
         if age > joints.config.timeout:
             return None, f'joint states are {age * 1e3:.1f} ms older than the wrench'
-        if stamp < immediate[0].stamp:
-            return None, 'wrench is older than the buffered joint states'
         newest = immediate[-1]
         if stamp > newest.stamp:
             return self._held_load(newest, stamp - newest.stamp)
+        if stamp < immediate[0].stamp:
+            return None, 'wrench is older than the buffered joint states'
         # A wrench that lags (a slow driver, a backlog) is interpolated between the two
         # predictions around it.
         k = len(immediate) - 1
         while k > 1 and immediate[k - 1].stamp > stamp:
             k -= 1
         return self._between(immediate[k - 1], immediate[k], stamp)
-
-    def _held(self, state: KinematicState, age) -> Tuple[np.ndarray, np.ndarray]:
-        """Return q and q̇ ``age`` (s; or (k, 1) ages) past a state, holding its q̈."""
-        return (state.q + age * (state.dq + (0.5 * age) * state.ddq),
-                state.dq + state.ddq * age)
 
     def _held_load(self, prediction: Prediction, age: float
                    ) -> Tuple[np.ndarray, np.ndarray]:
@@ -314,44 +338,52 @@ class LoadPredictor:
 
         The load along it is smooth: a parabola through three evaluations over the timeout
         (0, T/2, T) is within |L'''| T³ / 72 of it (micro-newtons for an arm's speeds).
-        The widening is held and grows by what holding q̈ misses (:meth:`_drift`).
+        The widening is held and grows by what holding q̈ misses: |B| J a on q̈ (in the
+        path) and, once it matters, the drift of q̇ and q (:meth:`_drift`).
         """
         path = prediction.path
         if path is None:
-            span = self.config.timeout
-            state, wrench = prediction.state, self.dynamics.sensor_wrench
-            ddq = state.ddq
-            ages = np.array(((0.5 * span,), (span,)))
-            positions, velocities = self._held(state, ages)
-            nodes = np.array((prediction.load, wrench(positions[0], velocities[0], ddq),
-                              wrench(positions[1], velocities[1], ddq)))
-            # The Lagrange parabola on nodes 0, T/2, T as load + c1 a + c2 a².
-            path = prediction.path = np.array(((-3.0 / span, 4.0 / span, -1.0 / span),
-                                               (2.0, -4.0, 2.0))) @ nodes
-            path[1] /= span * span
-        first, second = path
-        return (prediction.load + (first + second * age) * age,
-                prediction.widening + self._drift(prediction, age))
+            path = prediction.path = self._path(prediction)
+        both = np.array((1.0, age, age * age)) @ path
+        jerk = self._joints.config.max_jerk
+        if 0.5 * jerk * age * age <= _DRIFT_FLOOR:
+            return both[:6], both[6:]
+        return both[:6], both[6:] + self._drift(prediction, age)
+
+    def _path(self, prediction: Prediction) -> np.ndarray:
+        """Evaluate a prediction's :attr:`Prediction.path` (three loads, one parabola)."""
+        span = self.config.timeout
+        nodes = self._nodes
+        if nodes[0] != span:
+            nodes = self._nodes = (span, *_held_nodes(span))
+        state, wrench = prediction.state, self.dynamics.sensor_wrench
+        ddq = state.ddq
+        # q at T/2 and T, then q̇ there.
+        held = nodes[1] @ np.array((state.q, state.dq, ddq))
+        path = np.zeros((3, 12))
+        path[0, :6] = prediction.load
+        path[1:, :6] = nodes[2] @ np.array((prediction.load, wrench(held[0], held[2], ddq),
+                                            wrench(held[1], held[3], ddq)))
+        if prediction.growth is None:
+            prediction.growth = prediction.sensitivity @ np.ones(self.dynamics.n)
+        path[0, 6:] = prediction.widening
+        path[1, 6:] = prediction.growth * self._joints.config.max_jerk
+        return path
 
     def _drift(self, prediction: Prediction, age: float) -> np.ndarray:
         """
-        Bound on what holding q̈ for ``age`` (s) misses on the load, N and N m.
+        Bound on what holding q̈ for ``age`` (s) misses on the load through q̇ and q, N, N m.
 
-        With |jerk| <= J the held q̈ is off by at most J a, q̇ by J a² / 2 and q by J a³ / 6;
-        each times the load's sensitivity to it. The last two are evaluated once the drift
-        of q̇ reaches ``_DRIFT_FLOOR``: below, they stay under |∂L/∂q̇| × 1e-4 rad/s.
+        With |jerk| <= J the held q̈ is off by at most J a (in the path's widening), q̇ by
+        J a² / 2 and q by J a³ / 6; each times the load's sensitivity to it. The last two
+        are evaluated once the drift of q̇ exceeds ``_DRIFT_FLOOR``: below, they stay under
+        |∂L/∂q̇| × 1e-4 rad/s.
         """
-        jerk = self.config.max_jerk
-        if prediction.growth is None:
-            prediction.growth = prediction.sensitivity.sum(axis=1)
-        widening = prediction.growth * (jerk * age)
-        velocity_drift = 0.5 * jerk * age * age
-        if velocity_drift <= _DRIFT_FLOOR:
-            return widening
+        velocity_drift = 0.5 * self.config.max_jerk * age * age
         if prediction.drift is None:
             prediction.drift = self._sensitivities(prediction.state, prediction.load)
         to_velocity, to_position = prediction.drift
-        return (widening + to_velocity.sum(axis=1) * velocity_drift
+        return (to_velocity.sum(axis=1) * velocity_drift
                 + to_position.sum(axis=1) * (velocity_drift * age / 3.0))
 
     def _sensitivities(self, state: KinematicState, load: np.ndarray) -> tuple:
@@ -394,40 +426,49 @@ class LoadPredictor:
         while len(settled) > 2 and settled[1].stamp <= stamps[0]:
             settled.popleft()
         count, last = len(stamps), len(settled) - 1
-        if stamps[-1] < settled[0].stamp or stamps[0] > settled[last].stamp:
+        low, high = settled[0].stamp, settled[last].stamp
+        if stamps[-1] < low or stamps[0] > high:
             return None
-        inside = np.zeros(count, dtype=bool)
-        load, widening = np.empty((count, 6)), np.empty((count, 6))
+        times = np.asarray(stamps, dtype=float)
         changes = self._current_changes()
+        groups = []  # (first row, end, loads, widenings)
         i = j = 0
         while i < count:
-            if not settled[0].stamp <= stamps[i] <= settled[last].stamp:
+            stamp = stamps[i]
+            if not low <= stamp <= high:
                 i += 1
                 continue
             # From the last prediction at or before the stamp (the last two for the newest
             # stamps), and every stamp before the next one.
-            while j < last - 1 and settled[j + 1].stamp <= stamps[i]:
+            while j < last - 1 and settled[j + 1].stamp <= stamp:
                 j += 1
             before, after = settled[j], settled[j + 1]
-            end = i + 1
-            while end < count and (stamps[end] < after.stamp
-                                   or (j == last - 1 and stamps[end] <= after.stamp)):
-                end += 1
-            weight = ((np.asarray(stamps[i:end]) - before.stamp)
-                      / (after.stamp - before.stamp))[:, None]
-            rows = slice(i, end)
-            load[rows] = before.load + weight * (after.load - before.load)
-            widening[rows] = before.widening + weight * (after.widening - before.widening)
+            end = (bisect.bisect_right if j == last - 1 else bisect.bisect_left)(
+                stamps, after.stamp, i + 1)
+            group = times[i:end]
+            weight = ((group - before.stamp) / (after.stamp - before.stamp))[:, None]
+            load = before.load + weight * (after.load - before.load)
             for changed, change in changes:
-                earlier = np.flatnonzero(np.asarray(stamps[i:end]) <= changed)
+                earlier = np.flatnonzero(group <= changed)
                 if earlier.size:
                     first = self._payload_map(before)
                     payload_map = first + weight[earlier, :, None] * (
                         self._payload_map(after) - first)
-                    load[i + earlier] -= payload_map @ change
-            inside[rows] = True
+                    load[earlier] -= payload_map @ change
+            groups.append((i, end, load,
+                           before.widening + weight * (after.widening - before.widening)))
             i = end
-        return (inside, load, widening) if inside.any() else None
+        if not groups:
+            return None
+        if len(groups) == 1 and groups[0][1] - groups[0][0] == count:
+            return np.ones(count, dtype=bool), groups[0][2], groups[0][3]
+        inside = np.zeros(count, dtype=bool)
+        load, widening = np.empty((count, 6)), np.empty((count, 6))
+        for i, end, group_load, group_widening in groups:
+            inside[i:end] = True
+            load[i:end] = group_load
+            widening[i:end] = group_widening
+        return inside, load, widening
 
     def current_poses(self) -> Optional[np.ndarray]:
         """Link placements (n + 1, 4, 4) at the newest joint state, None before one."""

@@ -8,7 +8,6 @@ little later instead of never), and feed the localizer: it sees only settled sam
 """
 
 from collections import deque
-from dataclasses import replace
 import math
 from typing import Callable, Optional, Tuple
 
@@ -86,14 +85,14 @@ class SettledStage:
         batch = []
         while pending and pending[0][0] <= until:
             batch.append(pending.popleft())
-        stamps = [stamp for stamp, _ in batch]
+        stamps, wrenches = zip(*batch)
         found = predictor.settled_many(stamps)
         if found is None:
             return ()
         # Numpy over the samples that settled together (as many as wrench samples come
         # per joint state), Python only for the sequential parts.
         inside, load, widening = found
-        compensated = np.array([wrench for _, wrench in batch]) - load - bias
+        compensated = np.array(wrenches) - load - bias
         widened = thresholds + widening
         excesses, calms = judge_many(compensated, widened, thresholds, release_ratio)
         detector, localizer, listener = self._detector, self.localizer, self.listener
@@ -154,8 +153,12 @@ class SettledStage:
             placed = estimate
             if estimate is not None and poses is not None:
                 pose = poses[estimate.link]
-                placed = replace(estimate,
-                                 point=pose[:3, :3] @ estimate.link_point + pose[:3, 3])
+                placed = ContactEstimate(
+                    point=pose[:3, :3] @ estimate.link_point + pose[:3, 3],
+                    link_point=estimate.link_point, force=estimate.force, link=estimate.link,
+                    residual=estimate.residual, conditioning=estimate.conditioning,
+                    well_conditioned=estimate.well_conditioned,
+                    distance_to_link=estimate.distance_to_link, frames=estimate.frames)
             # Placed once per estimate and joint state, not once per wrench sample.
             self._placed = (estimate, version, placed)
         return self._placed[2]

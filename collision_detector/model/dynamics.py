@@ -68,11 +68,9 @@ class RobotDynamics:
             pin.Force(weight, np.cross(base.com, weight))).vector.copy()
         self.link_inertias = tuple(self.model.inertias[j].copy() for j in self.link_joints)
         self.skeletons = robot.skeletons
-        # For load_terms: (6, 6) wrench transform whose lower-left block changes with the
-        # centre of mass, and the momentum rates stacked with the bias term.
-        self._com_to_sensor = np.zeros((6, 6))
-        self._com_to_sensor[:3, :3] = self._sensor_R_base
-        self._com_to_sensor[3:, 3:] = self._sensor_R_base
+        # For load_terms: the frame at the centre of mass with the base's axes, and the
+        # momentum rates stacked with the bias term.
+        self._base_M_com = pin.SE3.Identity()
         self._momentum_rates = np.empty((6, self.model.nv + 1))
         # For sensor_M_links: the chain's kinematics with the sensor as the world frame (its
         # root joints placed from the sensor), so oMi is already sensor_M_i.
@@ -195,16 +193,17 @@ class RobotDynamics:
             rates[:, 1] = data.dAg * dq[0]
         rates[:, nv] -= self._weight
         # A wrench at the centre of mass (base axes) about the sensor origin: rotated, its
-        # moment gains p x force, p the centre of mass in the sensor frame ([p]x R below).
-        transform = self._com_to_sensor
-        x, y, z = self.sensor_M_base.act(data.com[0]).tolist()
-        transform[3:, :3] = np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
-                                     ) @ self._sensor_R_base
-        on_chain = transform @ rates
-        accel = -on_chain[:, :nv]
+        # moment gains p x force, p the centre of mass in the sensor frame (the dual action
+        # matrix [[R, 0], [[p]x R, R]] of sensor_M_com); the sensor reads minus it.
+        com_frame = self._base_M_com
+        com_frame.translation = data.com[0]
+        transform = (self.sensor_M_base * com_frame).toDualActionMatrix()
+        np.negative(transform, out=transform)
+        on_sensor = transform @ rates
+        accel = on_sensor[:, :nv]
         if not self._direct:
             accel = accel @ self._selection
-        return self._base_load - on_chain[:, nv], accel
+        return self._base_load + on_sensor[:, nv], accel
 
     def sensor_wrench_and_payload_map(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
                                       ) -> Tuple[np.ndarray, np.ndarray]:
