@@ -134,8 +134,18 @@ def _pick(candidates: np.ndarray, distances: np.ndarray
           ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pick per polyline the candidate (..., k - 1, 3) of least distance (..., k - 1)."""
     best = distances.argmin(axis=-1)
-    return (np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :],
-            np.take_along_axis(distances, best[..., None], axis=-1)[..., 0], best)
+    return _take(candidates, best), distances.min(axis=-1), best
+
+
+def _take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Pick ``values[..., index, :]`` per leading element: (..., k, 3), (...) -> (..., 3)."""
+    flat = values.reshape((-1,) + values.shape[index.ndim:])
+    return flat[np.arange(len(flat)), index.reshape(-1)].reshape(index.shape + values.shape[-1:])
+
+
+def _norm(vectors: np.ndarray, keepdims: bool = False) -> np.ndarray:
+    """Euclidean norms along the last axis, as :func:`numpy.linalg.norm` (without its checks)."""
+    return np.sqrt(np.add.reduce(vectors * vectors, axis=-1, keepdims=keepdims))
 
 
 def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarray,
@@ -163,9 +173,8 @@ def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarra
     """
     starts, spans = _segments(polylines)
     _, _, nearest = _nearest_on_segments(polylines, points)
-    start = np.take_along_axis(starts, nearest[..., None, None], axis=-2)[..., 0, :]
-    span = np.take_along_axis(spans, nearest[..., None, None], axis=-2)[..., 0, :]
-    norm = np.linalg.norm(span, axis=-1, keepdims=True)
+    start, span = _take(starts, nearest), _take(spans, nearest)
+    norm = _norm(span, keepdims=True)
     axis = np.where(norm > 1e-9, span / np.maximum(norm, 1e-9), 0.0)
 
     def across(vector):
@@ -186,9 +195,9 @@ def _nearest_on_segments(polylines: np.ndarray, points: np.ndarray
     starts, spans = _segments(polylines)
     length2 = np.einsum('...i,...i->...', spans, spans)
     along = np.einsum('...i,...i->...', points[..., None, :] - starts, spans)
-    u = np.clip(along / np.maximum(length2, 1e-18), 0.0, 1.0)
+    u = (along / np.maximum(length2, 1e-18)).clip(0.0, 1.0)
     candidates = starts + u[..., None] * spans
-    return _pick(candidates, np.linalg.norm(points[..., None, :] - candidates, axis=-1))
+    return _pick(candidates, _norm(points[..., None, :] - candidates))
 
 
 def nearest_on_polylines(polylines: np.ndarray, points: np.ndarray
@@ -213,7 +222,7 @@ def lines_nearest_polylines(origins: np.ndarray, directions: np.ndarray,
     ``across`` the projection perpendicular to the line: a quadratic in u, minimised on
     [0, 1].
     """
-    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    directions = directions / _norm(directions, keepdims=True)
     starts, spans = _segments(polylines)
 
     def across(vectors):
@@ -222,12 +231,11 @@ def lines_nearest_polylines(origins: np.ndarray, directions: np.ndarray,
 
     offset, span = across(starts - origins[..., None, :]), across(spans)
     span2 = np.einsum('...i,...i->...', span, span)
-    u = np.clip(-np.einsum('...i,...i->...', offset, span) / np.maximum(span2, 1e-18),
-                0.0, 1.0)
+    u = (-np.einsum('...i,...i->...', offset, span) / np.maximum(span2, 1e-18)).clip(0.0, 1.0)
     on_segment = starts + u[..., None] * spans
     along = np.einsum('...si,...i->...s', on_segment - origins[..., None, :], directions)
     on_line = origins[..., None, :] + along[..., None] * directions[..., None, :]
-    nearest, distances, _ = _pick(on_line, np.linalg.norm(on_segment - on_line, axis=-1))
+    nearest, distances, _ = _pick(on_line, _norm(on_segment - on_line))
     return nearest, distances
 
 
@@ -382,7 +390,7 @@ class LeastSquaresLocalizer:
         determined = line_sigma <= config.max_line_uncertainty
         on_line, line_distance = lines_nearest_polylines(partial, vectors[:, :, 0],
                                                          self._skeletons)
-        if np.any(self._radii > 0.0):
+        if (self._radii > 0.0).any():
             # Against the latest force, in each link's frame.
             upstream = -np.einsum('kji,j->ki', poses[:, :3, :3], force) / np.linalg.norm(force)
             on_line = surface_entry(on_line, upstream, self._skeletons, self._radii)
@@ -415,7 +423,7 @@ class LeastSquaresLocalizer:
         tied = rms <= rms.min() * config.residual_tolerance + 0.1 * config.moment_noise
         off_surface = np.abs(distances - self._radii)
         near = tied & (off_surface <= config.link_margin)
-        pool = np.flatnonzero(near if near.any() else tied)
+        pool = (near if near.any() else tied).nonzero()[0]
         return int(pool[np.argmin(off_surface[pool])])
 
     def _rms(self, points: np.ndarray) -> np.ndarray:

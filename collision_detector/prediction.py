@@ -41,7 +41,7 @@ from .model.description import RigidBody
 from .model.dynamics import RobotDynamics
 
 
-@dataclass
+@dataclass(slots=True)
 class Prediction:
     """
     Predicted sensor load at one joint-state stamp.

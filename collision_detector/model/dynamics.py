@@ -68,10 +68,8 @@ class RobotDynamics:
             pin.Force(weight, np.cross(base.com, weight))).vector.copy()
         self.link_inertias = tuple(self.model.inertias[j].copy() for j in self.link_joints)
         self.skeletons = robot.skeletons
-        # For load_terms: the frame at the centre of mass with the base's axes, and the
-        # momentum rates stacked with the bias term.
+        # For load_terms: the frame at the centre of mass with the base's axes.
         self._base_M_com = pin.SE3.Identity()
-        self._momentum_rates = np.empty((6, self.model.nv + 1))
         # For sensor_M_links: the chain's kinematics with the sensor as the world frame (its
         # root joints placed from the sensor), so oMi is already sensor_M_i.
         self._kinematics = pin.Model(robot.model)
@@ -184,14 +182,9 @@ class RobotDynamics:
             q, dq = self._selection @ q + self._offset, self._selection @ dq
         data, nv = self.data, self.model.nv
         pin.computeCentroidalMapTimeVariation(self.model, data, q, dq)
-        rates = self._momentum_rates
-        if nv > 1:
-            rates[:, :nv] = data.Ag
-            rates[:, nv] = data.dAg @ dq
-        else:  # Pinocchio returns a flat (6,) for a single joint
-            rates[:, 0] = data.Ag
-            rates[:, 1] = data.dAg * dq[0]
-        rates[:, nv] -= self._weight
+        centroidal, variation = data.Ag, data.dAg
+        if nv == 1:  # Pinocchio returns a flat (6,) for a single joint
+            centroidal, variation = centroidal.reshape(6, 1), variation.reshape(6, 1)
         # A wrench at the centre of mass (base axes) about the sensor origin: rotated, its
         # moment gains p x force, p the centre of mass in the sensor frame (the dual action
         # matrix [[R, 0], [[p]x R, R]] of sensor_M_com); the sensor reads minus it.
@@ -199,11 +192,10 @@ class RobotDynamics:
         com_frame.translation = data.com[0]
         transform = (self.sensor_M_base * com_frame).toDualActionMatrix()
         np.negative(transform, out=transform)
-        on_sensor = transform @ rates
-        accel = on_sensor[:, :nv]
+        accel = transform @ centroidal
         if not self._direct:
             accel = accel @ self._selection
-        return self._base_load + on_sensor[:, nv], accel
+        return self._base_load + transform @ (variation @ dq - self._weight), accel
 
     def sensor_wrench_and_payload_map(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
                                       ) -> Tuple[np.ndarray, np.ndarray]:
