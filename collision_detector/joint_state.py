@@ -589,7 +589,7 @@ class JointStateBuffer:
                            'names; velocities ignored, derived from positions')
             else:
                 velocity = np.asarray(velocities, dtype=float)[order]
-                if not np.isfinite(velocity).all():
+                if not all(map(math.isfinite, velocity.tolist())):
                     problem = 'joint state velocities are not finite; derived from positions'
                     velocity = None
         latest = self.latest_stamp
@@ -651,7 +651,7 @@ class JointStateBuffer:
         if isinstance(order, str):
             return order
         position = np.asarray(positions, dtype=float)[order]
-        if not np.isfinite(position).all():
+        if not all(map(math.isfinite, position.tolist())):  # cheaper than numpy on a few
             return 'joint state positions are not finite: ' + ', '.join(
                 name for name, value in zip(self.joint_names, position)
                 if not math.isfinite(value))

@@ -431,6 +431,12 @@ class LoadPredictor:
             return None
         times = np.asarray(stamps, dtype=float)
         changes = self._current_changes()
+        before, after = settled[last - 1], settled[last]
+        if not changes and stamps[0] >= before.stamp:
+            # All between the last two (the stamps of one joint-state period: the usual case).
+            weight = ((times - before.stamp) / (after.stamp - before.stamp))[:, None]
+            return (times <= after.stamp, before.load + weight * (after.load - before.load),
+                    before.widening + weight * (after.widening - before.widening))
         groups = []  # (first row, end, loads, widenings)
         i = j = 0
         while i < count:
