@@ -638,6 +638,19 @@ def test_tare_twice_in_a_row_sequentially_succeeds_both_times(make_cell, load):
     assert not any(cell.drain())
 
 
+def test_a_tare_timing_out_after_one_that_succeeded_is_answered_and_logged(make_cell, load):
+    # Both outcomes are logged (at INFO and WARN): rclpy refuses a call site whose
+    # severity changes, which would end the service's callback with an exception.
+    cell = make_cell(tare__samples=40, tare__timeout=0.3)
+    clock = {'t': start(cell, load)}
+    step = _feed_still(cell, load, clock)
+    assert cell.tare(feed=step).success
+    timed_out = cell.tare()  # no samples come
+    assert not timed_out.success and 'within 0.3 s' in timed_out.message
+    assert cell.tare(feed=step).success
+    assert not cell.spinner.errors  # no callback raised
+
+
 def test_second_tare_while_the_first_runs_is_refused(make_cell, load):
     """README: ``~/tare`` twice -> the second refused while the first runs."""
     cell = make_cell(tare__samples=200, tare__timeout=3.0)

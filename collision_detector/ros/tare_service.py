@@ -59,8 +59,11 @@ class TareService:
         finally:
             self._node.destroy_timer(timer)
             self._future = None
-        logger = self._node.get_logger()
-        (logger.info if response.success else logger.warning)(f'tare: {response.message}')
+        # One call site per severity: rclpy refuses a call site whose severity changes.
+        if response.success:
+            self._node.get_logger().info(f'tare: {response.message}')
+        else:
+            self._node.get_logger().warning(f'tare: {response.message}')
         return response
 
     def finish(self, outcome):
