@@ -7,6 +7,9 @@ Each case runs three processes (``bench/dds_publisher.py``), all with
 - the detector, ``python -m collision_detector.ros.node --ros-args --params-file
   config/paper_robot.yaml``, from this tree or (side by side, ``baseline``) from a worktree
   of today's code; or the minimal relay (WrenchStamped in, the same out, ``rclpy.spin``);
+  or the contract relay (what any node meeting the contract must do, without computation:
+  both inputs taken as the detector takes them, one Bool and one WrenchStamped out per
+  wrench, serialized as the detector does);
 - the cell's driver: ``wrench`` at the case's rate and ``joint_states`` at 500 Hz, computed
   first, then published on the wall clock with the wall clock as header stamps; in the
   "pushes" cases with pushes of 20, 5 and 1 N in turn during the measurement;
@@ -41,15 +44,25 @@ KEEP_UP_DROPS = 1.0  # %: a rate is sustained below this share of dropped wrench
 KEEP_UP_PUBLISHER = 0.98  # and when the driver achieved this share of the nominal rate
 NODE_TOPICS = ('/collision_detector/compensated_wrench', '/collision_detector/collision')
 RELAY_TOPIC = '/relay/out'
+CONTRACT_TOPICS = ('/contract_relay/compensated_wrench', '/contract_relay/collision')
 LABELS = {'node': 'node (this tree)', 'baseline': "node (today's code)",
-          'relay': 'minimal rclpy relay'}
+          'relay': 'minimal rclpy relay', 'contract': 'contract relay'}
 STOP_TIMEOUT = 5.0
 ONSET_WINDOW = 0.1e9  # ns after a push's release within which its flag still counts
 MAGNITUDES = (20.0, 5.0, 1.0)
 
 
 def _domain(k: int) -> int:
-    """Return the ROS_DOMAIN_ID of case k: 120-169, from this process's id."""
+    """
+    Return the ROS_DOMAIN_ID of case k.
+
+    ``COLLISION_DETECTOR_BENCH_DOMAIN_BASE`` set: base to base + 19 (runs side by side on
+    one machine pick bases 20 apart, away from their tests' domains); else 120-169, from
+    this process's id.
+    """
+    base = os.environ.get('COLLISION_DETECTOR_BENCH_DOMAIN_BASE')
+    if base:
+        return int(base) + k % 20
     return 120 + (os.getpid() + k) % 50
 
 
@@ -80,10 +93,11 @@ def _stop(process: subprocess.Popen):
             process.wait()
 
 
-def _ticks(pid: int) -> float:
-    """Return the CPU time (user + system, s) a process has used, from /proc."""
+def _ticks(pid: int, thread: Optional[int] = None) -> float:
+    """Return the CPU time (user + system, s) a process (or one thread of it) used, /proc."""
+    path = f'/proc/{pid}/stat' if thread is None else f'/proc/{pid}/task/{thread}/stat'
     try:
-        with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
+        with open(path, encoding='ascii') as stream:
             fields = stream.read().rsplit(')', 1)[1].split()
     except OSError:
         return float('nan')
@@ -136,6 +150,9 @@ def _case(kind: str, rate: int, pushes: bool, plan: dict, domain: int, work: Pat
     if kind == 'relay':
         command = [py, '-m', 'bench.dds_publisher', 'relay']
         stamped, count = RELAY_TOPIC, ''
+    elif kind == 'contract':
+        command = [py, '-m', 'bench.dds_publisher', 'contract']
+        stamped, count = CONTRACT_TOPICS
     else:
         command = _node_command(root, profile)
         stamped, count = NODE_TOPICS
@@ -167,8 +184,10 @@ def _case(kind: str, rate: int, pushes: bool, plan: dict, domain: int, work: Pat
         cpu, others = [], []  # (wall ns, {process: CPU s}), (wall ns, {pid: CPU s})
         deadline = time.monotonic() + 90.0 + plan['warm'] + plan['gap'] + measure
         while processes['driver'].poll() is None:
-            cpu.append((time.time_ns(), {name: _ticks(p.pid)
-                                         for name, p in processes.items()}))
+            shares = {name: _ticks(p.pid) for name, p in processes.items()}
+            # The main thread alone: the Python side (executor, callbacks, publish calls).
+            shares['target_main'] = _ticks(processes['target'].pid, processes['target'].pid)
+            cpu.append((time.time_ns(), shares))
             if len(cpu) % 10 == 1:
                 ours = {os.getpid()} | {p.pid for p in processes.values()}
                 others.append((time.time_ns(), _others_ticks(ours)))
@@ -249,6 +268,7 @@ def _figures(kind, rate, pub, rec, cpu, others) -> dict:
         'latency_p99': common.percentile(latency, 99),
         'latency_max': common.finite_max(latency),
         'cpu': node_cpu,
+        'cpu_main': _cpu_share(cpu, 'target_main', window),
         'cpu_driver': _cpu_share(cpu, 'driver', window),
         'cpu_receiver': _cpu_share(cpu, 'receiver', window),
         'cpu_other': _others_share(others, window),
@@ -301,6 +321,65 @@ def _push_figures(pub, rec, cpu, stamps, sent, index, matched) -> dict:
     }
 
 
+def onset_floors(plan: dict, rate: int = 1000) -> dict:
+    """
+    Return the latency from onset that physics leaves, per push of the pushes case at ``rate``.
+
+    The case's own pushes (the driver's schedule) without noise and exactly predicted,
+    sampled at the driver's stamps, against the paper robot's nominal thresholds δ_f, δ_m
+    per axis: ``threshold`` is the second sample of the first run beyond them (a single
+    sample never raises the flag: two samples at the least); ``rule`` the first sample at
+    which the detector's own sequential test (:mod:`collision_detector.detection`: its
+    noise margin ``excess_scale`` and ``debounce_time``) flags it. No detector that keeps
+    the two-sample minimum and those levels can flag a push earlier after its onset.
+
+    Returns
+    -------
+    dict
+        magnitude (N) -> {'threshold': (k,) s, 'rule': (k,) s} over that magnitude's pushes.
+
+    """
+    from collision_detector import config
+    from collision_detector.detection import CollisionDetector, judge
+    from collision_detector.model.description import description_from_params
+    from collision_detector.model.dynamics import RobotDynamics
+    from collision_detector.model.validation import load_params_file
+    from collision_detector.sim.cell import CellConfig, SimulatedCell
+    from collision_detector.sim.trajectory import MotionCycle
+
+    from .dds_publisher import JOINT_STATE_RATE, push_schedule
+
+    params = load_params_file(common.CONFIGS['paper'])
+    dynamics = RobotDynamics(description_from_params(params))
+    detection = config.read_pipeline_config(params).detection
+    nominal = detection.thresholds
+    start = plan['warm'] + plan['gap']
+    pushes = push_schedule(dynamics, MotionCycle(), start + 0.3,
+                           start + plan['push_measure'].get(rate, plan['measure']))
+    cell = SimulatedCell(dynamics, MotionCycle(), pushes,
+                         CellConfig(wrench_rate=rate, joint_state_rate=JOINT_STATE_RATE))
+    floors: dict = {}
+    for k, push in enumerate(pushes):
+        samples = cell.samples(push.onset, push.onset + 2.0 * push.rise)
+        on = samples.push_index == k
+        wrench = np.zeros((on.size, 6))
+        wrench[on, :3] = samples.force[on]
+        wrench[on, 3:] = np.cross(samples.point[on], samples.force[on])
+        stamps = samples.wrench_stamps
+        beyond = np.flatnonzero((np.abs(wrench) > nominal).any(axis=1))
+        threshold = (stamps[beyond[0] + 1] - push.onset
+                     if beyond.size and beyond[0] + 1 < stamps.size else np.nan)
+        detector, rule = CollisionDetector(detection), np.nan
+        for stamp, sample in zip(stamps.tolist(), wrench):
+            if detector.update(stamp, *judge(sample, nominal, nominal, detection.release_ratio)):
+                rule = stamp - push.onset
+                break
+        entry = floors.setdefault(push.magnitude, {'threshold': [], 'rule': []})
+        entry['threshold'].append(threshold)
+        entry['rule'].append(rule)
+    return {m: {key: np.array(v) for key, v in entry.items()} for m, entry in floors.items()}
+
+
 def _sustained(result: dict) -> bool:
     return (result['dropped'] < KEEP_UP_DROPS
             and result['achieved'] >= KEEP_UP_PUBLISHER * result['rate'])
@@ -344,7 +423,8 @@ def _fig(results, facts, path, settings):
     fig.subplots_adjust(bottom=0.22, wspace=0.3)
     styles = {('node', False): ('tab:blue', 'o-'), ('node', True): ('tab:blue', 'o--'),
               ('baseline', False): ('tab:orange', 's-'),
-              ('baseline', True): ('tab:orange', 's--'), ('relay', False): ('tab:gray', '^:')}
+              ('baseline', True): ('tab:orange', 's--'), ('relay', False): ('tab:gray', '^:'),
+              ('contract', False): ('tab:green', 'v:')}
     for (kind, pushes), (color, style) in styles.items():
         series = sorted((r for r in results if (r['kind'], r['pushes']) == (kind, pushes)),
                         key=lambda r: r['rate'])
@@ -441,6 +521,7 @@ def run(out, figures, facts: dict, quick: bool = False, baseline: Optional[dict]
                 results.append(case(kind, rate, pushes=True))
             if plan['relay']:
                 results.append(case('relay', rate))
+                results.append(case('contract', rate))
         if plan['profile']:
             path = work / 'node.prof'
             profile_result = case('node', plan['profile'], profile=path)
@@ -453,6 +534,11 @@ def run(out, figures, facts: dict, quick: bool = False, baseline: Optional[dict]
     _fig(results, facts, figures / 'dds.png', settings)
     _latency_fig(results, facts, figures / 'dds_latency.png', settings)
     headline = _headline(results)
+    floors = onset_floors(plan) if any(r['pushes'] for r in results) else {}
+    headline['onset_floors'] = {f'{m:g}N': {key: {'median': common.percentile(v * 1e3, 50),
+                                                  'max': common.finite_max(v * 1e3)}
+                                            for key, v in entry.items()}
+                                for m, entry in floors.items()}
     sections = out / 'sections'
     sections.mkdir(parents=True, exist_ok=True)
     (sections / 'dds.json').write_text(json.dumps(
@@ -495,6 +581,11 @@ def _headline(results) -> dict:
     relay = _find(results, 'relay', 1000, False)
     if relay is not None:
         headline['relay_cpu_1khz'] = relay['cpu']
+    for r in results:
+        if r['kind'] == 'contract':
+            headline.setdefault('contract', {})[str(r['rate'])] = {
+                'cpu': r['cpu'], 'cpu_main': r['cpu_main'], 'dropped': r['dropped'],
+                'latency_median': r['latency_median']}
     return headline
 
 
@@ -548,9 +639,82 @@ def _goals_table(headline, baseline) -> str:
     relay = headline.get('relay_cpu_1khz')
     if relay is not None:
         md += (f'\n\nThe minimal rclpy relay of the same wrench stream takes '
-               f'{common.fmt(relay, 0)} % of a core at 1 kHz (the floor of any rclpy node '
-               'that takes and publishes each sample).')
+               f'{common.fmt(relay, 0)} % of a core at 1 kHz (one executor callback and one '
+               'Python message each way per sample).')
+    contract = headline.get('contract', {}).get('1000')
+    if contract is not None:
+        md += (f' The contract relay, what any node meeting the contract must do without '
+               f"computation, takes {common.fmt(contract['cpu'], 0)} % at 1 kHz + 500 Hz "
+               'joint states: the CPU floor the 55 % goal is measured against (see '
+               '"Floors").')
     return md
+
+
+def _floors_md(results, headline) -> str:
+    """Describe the CPU floor (contract relay) and the latency floor from onset, and judge."""
+    md = ['The contract relay (`bench/dds_publisher.py contract`) does what any node meeting '
+          'the contract must do, with no computation: it takes `wrench` and `joint_states` '
+          "as the detector does (raw, the detector's QoS, every queued sample taken in one "
+          "loop per wake-up, the detector's executor) and publishes one `~/collision` Bool "
+          'and one `~/compensated_wrench` per wrench, parsed and serialized with '
+          "`collision_detector.ros.cdr`, the detector's QoS. Its CPU (below, per rate) is "
+          "what the middleware and rclpy cost for the contract's traffic alone.\n"]
+    rows = []
+    for rate in sorted({r['rate'] for r in results if r['kind'] == 'contract'}):
+        contract = _find(results, 'contract', rate, False)
+        node = _find(results, 'node', rate, False)
+        relay = _find(results, 'relay', rate, False)
+        rows.append([f'{rate / 1e3:g} kHz', common.fmt(contract['cpu'], 0),
+                     common.fmt(contract['cpu_main'], 0), common.fmt(contract['dropped'], 1),
+                     common.fmt(contract['latency_median'], 2),
+                     common.fmt(node['cpu'], 0) if node else '–',
+                     common.fmt(node['dropped'], 1) if node else '–',
+                     common.fmt(relay['cpu'], 0) if relay else '–'])
+    if rows:
+        md.append(common.md_table(
+            ['wrench rate', 'contract relay CPU (%)', 'its main thread (%)', 'dropped (%)',
+             'latency median (ms)', 'node CPU (%)', 'node dropped (%)',
+             'minimal relay CPU (%)'], rows) + '\n')
+    floors = headline.get('onset_floors', {})
+    if not floors:
+        return '\n'.join(md)
+    contract = _find(results, 'contract', 1000, False)
+    transport = contract['latency_median'] if contract else np.nan
+    md.append("Latency floor from onset at 1 kHz: the push case's own pushes (20 ms "
+              'raised-cosine rise) without noise and exactly predicted, sampled at the '
+              "driver's stamps, against the paper robot's nominal thresholds "
+              '(δ_f = 0.4923 N, δ_m = 0.05 N·m per axis). "threshold": the second sample of '
+              'the first run beyond them (never fewer than two samples); "rule": the first '
+              "sample the detector's own sequential test flags (noise margin: both samples "
+              'half a threshold beyond it at 1 kHz). "+ transport" adds the contract relay\'s '
+              'median latency (driver → relay → receiver, both DDS hops): '
+              f'{common.fmt(transport, 2)} ms. A goal below the floor plus transport is out '
+              'of reach by physics, whatever the node costs.\n')
+    goals = {'20N': (('median', 2.5), ('max', 3.5)), '1N': (('max', 15.0),)}
+    rows = []
+    for name, entry in floors.items():
+        threshold, rule = entry['threshold'], entry['rule']
+        verdicts = []
+        for key, limit in goals.get(name, ()):
+            floor = threshold[key] + transport
+            label = 'median' if key == 'median' else 'p99/max'
+            verdict = 'out of reach' if floor > limit else 'reachable'
+            verdicts.append(f'{label} ≤ {limit:g}: {verdict} (floor {common.fmt(floor, 1)})')
+        measured = headline.get('node', {}).get(f'onset_{name}', {})
+        rows.append([name.replace('N', ' N'),
+                     f"{common.fmt(threshold['median'], 2)} / {common.fmt(threshold['max'], 2)}",
+                     f"{common.fmt(rule['median'], 2)} / {common.fmt(rule['max'], 2)}",
+                     f"{common.fmt(threshold['median'] + transport, 2)} / "
+                     f"{common.fmt(threshold['max'] + transport, 2)}",
+                     f"{common.fmt(measured.get('median', np.nan), 1)} / "
+                     f"{common.fmt(measured.get('p99', np.nan), 1)} / "
+                     f"{common.fmt(measured.get('max', np.nan), 1)}",
+                     '; '.join(verdicts) or '–'])
+    md.append(common.md_table(
+        ['push', 'threshold floor median / max (ms)', 'rule floor median / max (ms)',
+         'threshold floor + transport (ms)', 'node measured median / p99 / max (ms)',
+         'goal'], rows))
+    return '\n'.join(md)
 
 
 def _push_table(results) -> str:
@@ -578,16 +742,22 @@ def _push_table(results) -> str:
 def _cpu_table(results) -> str:
     rows = []
     for rate in sorted({r['rate'] for r in results}):
-        relay = _find(results, 'relay', rate, False)
+        floor = _find(results, 'contract', rate, False)
         cells = [f'{rate / 1e3:g} kHz']
-        for kind in ('baseline', 'node'):
+        for kind in ('baseline', 'node', 'contract', 'relay'):
             r = _find(results, kind, rate, False)
             cells += [common.fmt(r['cpu'], 0) if r else '–',
-                      common.fmt(r['cpu'] - relay['cpu'], 0) if r and relay else '–']
-        cells.append(common.fmt(relay['cpu'], 0) if relay else '–')
+                      common.fmt(r.get('cpu_main', np.nan), 0) if r else '–',
+                      common.fmt(r['dropped'], 1) if r else '–']
+        for kind in ('baseline', 'node'):
+            r = _find(results, kind, rate, False)
+            cells.append(common.fmt(r['cpu'] - floor['cpu'], 0) if r and floor else '–')
         rows.append(cells)
-    return common.md_table(['wrench rate', "today's node CPU (%)", '− relay',
-                            'node CPU (%)', '− relay', 'relay CPU (%)'], rows)
+    header = ['wrench rate']
+    for kind in ('baseline', 'node', 'contract', 'relay'):
+        header += [f'{LABELS[kind]} CPU (%)', 'its main thread (%)', 'dropped (%)']
+    return common.md_table(header + ["today's node − contract relay", 'node − contract relay'],
+                           rows)
 
 
 def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
@@ -619,15 +789,20 @@ def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
           'The relay (`bench/dds_publisher.py relay`) is a minimal rclpy node: `wrench` in '
           '(same QoS as the node), the same WrenchStamped out, `rclpy.spin`.\n',
           '### Goals\n', _goals_table(headline, baseline) + '\n',
+          '### Floors\n', _floors_md(results, headline) + '\n',
           '### Pushes during the run\n',
           'Latency from onset per push size (detected / pushes: median / p99, ms); "flag up '
           "at onset\": the previous push's flag had not yet been released; while pushed: "
           "the wrenches due between a push's onset and release.\n",
           _push_table(results) + '\n',
           '![latency from onset](figures/dds_latency.png)\n',
-          '### Node CPU against the relay, free motion\n', _cpu_table(results) + '\n',
+          '### Node CPU against the floors, free motion\n',
+          'CPU of each process over the measured window (all threads) and of its main '
+          "thread alone (the Python side: executor, callbacks, rclpy's take and publish "
+          "calls; the rest is the middleware's own threads).\n",
+          _cpu_table(results) + '\n',
           '### Every case\n']
-    order = {'baseline': 0, 'node': 1, 'relay': 2}
+    order = {'baseline': 0, 'node': 1, 'contract': 2, 'relay': 3}
     rows = [_row(r) for r in sorted(
         results, key=lambda r: (r['rate'], r['pushes'], order[r['kind']]))]
     md.append(common.md_table(

@@ -21,6 +21,13 @@ Processes of the DDS benchmark (``bench/dds.py``): the cell's driver, a receiver
 ``python -m bench.dds_publisher relay``
     The baseline: a minimal rclpy node, ``wrench`` in, the same WrenchStamped out on
     ``~/out``, default SingleThreadedExecutor via ``rclpy.spin``.
+``python -m bench.dds_publisher contract``
+    The floor of any node meeting the public contract, without its computation: node
+    ``contract_relay`` takes ``wrench`` and ``joint_states`` as the detector does (raw,
+    the detector's QoS, queued samples taken in a loop per wake-up, the detector's
+    executor and spin loop) and publishes, per wrench, one ``~/collision`` Bool (false) and
+    one ``~/compensated_wrench`` (the reading itself, same stamp and frame), parsed and
+    serialized with ``collision_detector.ros.cdr`` and the detector's QoS.
 """
 
 import argparse
@@ -182,18 +189,26 @@ def publish(args) -> int:
     return 0
 
 
-def receive(args) -> int:
-    """Take every message of the given topics until SIGINT; save stamps and arrivals."""
-    from geometry_msgs.msg import WrenchStamped
+def _init_stoppable() -> threading.Event:
+    """Initialize rclpy without its signal handlers; return the event SIGINT or SIGTERM set."""
     import rclpy
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
-    from std_msgs.msg import Bool
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    return stop
+
+
+def receive(args) -> int:
+    """Take every message of the given topics until SIGINT; save stamps and arrivals."""
+    from geometry_msgs.msg import WrenchStamped
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from std_msgs.msg import Bool
+
+    stop = _init_stoppable()
     node = rclpy.create_node('dds_bench_receiver')
     qos = _qos(True, 1000)
     stamped = node.create_subscription(WrenchStamped, args.stamped, lambda _: None, qos,
@@ -263,6 +278,52 @@ def relay(args) -> int:
     return 0
 
 
+def contract(args) -> int:
+    """Spin the contract relay until SIGINT or SIGTERM (see the module's docstring)."""
+    from collision_detector.ros import cdr
+    from collision_detector.ros.node import spin
+    from collision_detector.ros.qos import COLLISION_QOS, EVENT_QOS, SENSOR_QOS
+    from collision_detector.ros.rclpy_private import take, take_with_arrival
+    from geometry_msgs.msg import WrenchStamped
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    stop = _init_stoppable()
+    node = rclpy.create_node('contract_relay')
+    compensated = node.create_publisher(WrenchStamped, '~/compensated_wrench', EVENT_QOS)
+    collision = node.create_publisher(Bool, '~/collision', COLLISION_QOS)
+    parse, serialize = cdr.parse_wrench_stamped, cdr.serialize_wrench_stamped
+
+    def relay_wrench(data: bytes):
+        sec, nanosec, frame_id, wrench = parse(data)
+        collision.publish(cdr.BOOL_FALSE)
+        compensated.publish(serialize(sec, nanosec, frame_id, wrench))
+
+    def drain():
+        while take(joints) is not None:
+            pass
+        while True:
+            taken = take_with_arrival(wrenches)
+            if taken is None:
+                return
+            relay_wrench(taken[0])
+
+    def on_wrench(data: bytes):
+        relay_wrench(data)
+        drain()
+
+    wrenches = node.create_subscription(WrenchStamped, 'wrench', on_wrench, SENSOR_QOS,
+                                        raw=True)
+    joints = node.create_subscription(JointState, 'joint_states', lambda _: drain(),
+                                      SENSOR_QOS, raw=True)
+    try:
+        spin(node, stop.is_set)  # as the detector's main spins
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+
 def main(argv=None) -> int:
     """Parse the role and its options and run it."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -284,8 +345,10 @@ def main(argv=None) -> int:
     rec.add_argument('--ready', required=True, help='file written once matched')
     rec.add_argument('--out', required=True)
     roles.add_parser('relay')
+    roles.add_parser('contract')
     args = parser.parse_args(argv)
-    return {'publish': publish, 'receive': receive, 'relay': relay}[args.role](args)
+    return {'publish': publish, 'receive': receive, 'relay': relay,
+            'contract': contract}[args.role](args)
 
 
 if __name__ == '__main__':

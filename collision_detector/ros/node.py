@@ -423,6 +423,25 @@ def _mixed_list(argv) -> Optional[ParameterError]:
     return None
 
 
+def spin(node: Node, done: Callable[[], bool]):
+    """
+    Serve ``node``'s callbacks on this thread until ``done()``, then destroy the node.
+
+    The executor is shut down before the node is destroyed (no entity is destroyed while a
+    wait set holds it); an rclpy shutdown from elsewhere ends the spinning too.
+    """
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not done():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+
+
 def main(args=None) -> int:
     """
     Run the node until SIGINT or SIGTERM; return the exit status.
@@ -450,16 +469,9 @@ def main(args=None) -> int:
         print(f'collision_detector: invalid {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return 1
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
     try:
-        while not stop.is_set() and node.fatal is None:
-            executor.spin_once(timeout_sec=0.1)
-    except ExternalShutdownException:
-        pass
+        spin(node, lambda: stop.is_set() or node.fatal is not None)
     finally:
-        executor.shutdown()
-        node.destroy_node()
         rclpy.try_shutdown()
     if node.fatal is not None:
         print(f'collision_detector: {node.fatal}', file=sys.stderr)
