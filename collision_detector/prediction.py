@@ -278,7 +278,7 @@ class LoadPredictor:
         """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
         stamps = self._joints.stamps
         start, stop = stamps.searchsorted((self.settled_until, horizon), side='right').tolist()
-        for stamp in stamps[start:stop].tolist():
+        for index, stamp in enumerate(stamps[start:stop].tolist(), start):
             state, _ = self._joints.state_at(stamp, centred=True)
             if state is not None:
                 # |B| of the newest joint state: it changes little over the look-ahead. The
@@ -286,14 +286,17 @@ class LoadPredictor:
                 self._settled.append(Prediction(
                     stamp=stamp, load=self.dynamics.sensor_wrench(state.q, state.dq, state.ddq),
                     widening=_widening(self._immediate[-1].sensitivity, state), state=state,
-                    twin=self._immediate_at(stamp)))
+                    twin=self._immediate_at(stamp, len(stamps) - index)))
 
-    def _immediate_at(self, stamp: float) -> Optional[Prediction]:
-        """Return the immediate prediction made at ``stamp`` (s), if still buffered."""
+    def _immediate_at(self, stamp: float, back: int) -> Optional[Prediction]:
+        """
+        Return the immediate prediction made at ``stamp`` (s), if still buffered.
+
+        ``back`` is how many joint states since are buffered, it included: where the
+        prediction is when every one of them made one (the usual case).
+        """
         immediate = self._immediate
-        # Where it is when every joint state since made one (the usual case).
-        back = len(self._joints.stamps) - int(self._joints.stamps.searchsorted(stamp))
-        if 0 < back <= len(immediate) and immediate[-back].stamp == stamp:
+        if back <= len(immediate) and immediate[-back].stamp == stamp:
             return immediate[-back]
         for prediction in reversed(immediate):
             if prediction.stamp <= stamp:
