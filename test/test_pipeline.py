@@ -470,3 +470,26 @@ def test_starting_while_the_robot_moves_briskly_raises_no_false_collision(paper_
     assert len(judged) > 250
     flagged = [round(r.stamp, 5) for r in judged if r.collision]
     assert not flagged, f'{len(flagged)} judged samples flagged, from {flagged[0]} s'
+
+
+def test_held_widening_grows_at_the_jerk_bound_set_at_run_time(paper_params):
+    # Past the newest joint state the widening grows by |B| J per s of age (row sums of |B|,
+    # B the load's sensitivity to q̈ at that state): a new jerk bound applies from the next
+    # sample on, also to a joint state already held (its path evaluated before the change).
+    dynamics, pipeline = _setup(paper_params)
+    _, reference = _setup(paper_params)
+    motion = _sinusoids(dynamics.n, seed=3)
+    for each in (pipeline, reference):
+        _run(each, dynamics, motion, 1.0, 1.2)
+    newest = pipeline.predictor.latest_stamp
+    first = newest + 0.0003
+    for each in (pipeline, reference):
+        each.process(first, dynamics.sensor_wrench(*motion(first)))
+    jerk = JointStateConfig().max_jerk
+    faster = PipelineConfig(joint_state=JointStateConfig(max_jerk=3.0 * jerk))
+    pipeline.reconfigure(faster)
+    stamp = newest + 0.0015
+    widened, nominal = (each.process(stamp, dynamics.sensor_wrench(*motion(stamp))).thresholds
+                        for each in (pipeline, reference))
+    growth = np.abs(dynamics.acceleration_map(motion(newest)[0])).sum(axis=1)
+    np.testing.assert_allclose(widened - nominal, growth * 2.0 * jerk * 0.0015, rtol=1e-9)
