@@ -17,13 +17,15 @@ Two estimates are offered:
 * ``centred``, at any stamp the joint states reach ``lookahead`` past: a quadratic fit of
   q̇ over a window centred on the stamp, exact while the jerk is constant across it (a
   causal fit lags a constant jerk); the look-ahead is the shortest that brings its noise
-  down to ``settled_noise``. Its bound is measured, not assumed: 3σ‖w‖ for the noise, and,
-  where the residual shows a step of the jerk (a corner of an acceleration ramp) standing
-  out of the noise, the q̈ error that step causes (:func:`step_shapes`), seen over the
-  window and over a window a look-ahead longer into the past (twice the evidence). A
-  corner of a ramp errs by up to about 0.2 ΔJ L (ΔJ the step, L the look-ahead), 0.19
-  rad/s² for 48 rad/s³ over ±20 ms: many times the noise, which is why the settled
-  check, judging near the nominal thresholds, needs it.
+  down to ``settled_noise``. Its bound is measured, not assumed: for every time t0 in
+  the window a step of the jerk (a corner of an acceleration ramp) may lie there, of any
+  size, seen or not; its evidence in the residual says how large the q̈ error it causes
+  can be (:func:`step_shapes`), over the window or, tighter, against one quadratic over
+  three look-aheads more of the past. A corner of a ramp errs by up to about 0.2 ΔJ L
+  (ΔJ the step, L the look-ahead), 0.19 rad/s² for 48 rad/s³ over ±20 ms: many times the
+  noise, which is why the settled check, judging near the nominal thresholds, needs it;
+  a corner too faint to stand out of the noise still errs by several times the noise's
+  3σ‖w‖, which is why no step is taken as absent.
 
 Past the newest joint state q̈ is held: its error grows by at most J × age.
 """
@@ -70,17 +72,20 @@ class JointStateConfig:
         may still need ``min_side_samples`` periods.
     max_causal_samples : int
         Longest causal window considered, in samples.
-    step_evidence : float
-        Residual component along a jerk step's shape, in σ of the noise, from which the
-        centred bound takes the step as real (:func:`step_shapes`). Lower catches fainter
-        steps and widens the bound on smooth motion more often: at 2.5, noise alone passes
-        it somewhere in a 500 Hz window (both scans) on 5-11 % of the stamps per joint
-        (at 3: 1-4 %), whose bound is then several times 3σ‖w‖; a step below it errs by at
-        most 2.5σ times its gain plus the noise (at 500 Hz, σ 2e-4 rad/s: about 0.02-0.03
-        rad/s² against the noise bound's 0.012). At 3 those faint steps (the corners of
-        150 ms ramps at 16 rad/s^3 on a UR5-class arm) gave 48 false events per hour at the
-        seed's thresholds with the exact model; at 2.5, 4 in an hour (each a moment axis
-        settled 1.7-2.3 δ_m out: a step fainter still).
+    history_lookaheads : float
+        Past, in look-aheads, before the centred window over which the evidence of a jerk
+        step is also sought against one quadratic (the history scan, :func:`step_shapes`).
+        Longer pins the quadratic better: a step at the stamp stands out more and the q̈
+        error its evidence allows is less noisy (at 1, 2, 3 look-aheads, 2.3, 1.6, 1.2 times
+        the estimate's own noise), but the scan holds only while the jerk is constant
+        over it (ramps longer than 2 + this many look-aheads: 110 ms at 500 Hz) and a
+        smooth motion's snap bends q̇ more over it (at 5, the 6-DOF arm's multi-sine
+        motion exceeded the bound).
+    history_evidence : float
+        Evidence (in σ of the noise) of a step among the history scan's older samples from
+        which it is not used for that joint (the estimate's own scan bounds the error
+        alone): a second step there would bend its quadratic (the 6-DOF arm's 50 ms ramps:
+        errors up to 4.4 times the bound without this test).
 
     """
 
@@ -92,7 +97,8 @@ class JointStateConfig:
     min_side_samples: int = 2
     max_lookahead: float = 0.04
     max_causal_samples: int = 32
-    step_evidence: float = 2.5
+    history_lookaheads: float = 3.0
+    history_evidence: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -219,9 +225,10 @@ def step_shapes(offsets: np.ndarray, slope: np.ndarray) -> Tuple[np.ndarray, np.
     the part of the samples ½(τ_i - t0)₊² that no quadratic explains. Projected on the unit
     shape û = u / ‖u‖, the residual r measures ΔJ ‖u‖ (noise σ), so the q̈ error of a step
     at t0 that explains it is (g / ‖u‖) (û · r): the gain g / ‖u‖ converts the misfit into
-    the q̈ error, and the error at a real step of evidence S = û · r is within
-    |g / ‖u‖| (|S| + 3σ) plus the estimate's own 3σ‖w‖ (independent of S when the fit is
-    the estimate's own, û being orthogonal to the quadratics and w among them).
+    the q̈ error, and the error at a step of measured evidence S = û · r is
+    (g / ‖u‖) S + (w - (g / ‖u‖) û) · n, n the noise: within |g / ‖u‖| |S| + 3σ c,
+    c = ‖w - (g / ‖u‖) û‖, whatever the step's size (c = sqrt(‖w‖² + (g / ‖u‖)²) when the
+    fit is the estimate's own, û being orthogonal to the quadratics and w among them).
 
     The step times t0 taken are the samples' interior times, the midpoints between them and
     the stamp itself: the largest |g / ‖u‖ (û · v)| over them is at least the q̈ error of a
@@ -231,9 +238,11 @@ def step_shapes(offsets: np.ndarray, slope: np.ndarray) -> Tuple[np.ndarray, np.
 
     What the noise hides: the gain is largest for a step at the stamp, about 3.9 ‖w‖ for a
     centred window (any length), so a step whose q̈ error is k times the estimate's 1σ
-    noise stands only k / 3.9 σ out of the residual's noise. The same steps seen against a
-    quadratic pinned by more of the past (``slope`` zero on the older samples) stand out
-    twice as far (gain 0.07/h instead of 0.14/h for ±10 samples and ten more before).
+    noise stands only k / 3.9 σ out of the residual's noise, and a bound that waits for
+    the evidence misses it. Seen against a quadratic pinned by more of the past
+    (``slope`` zero on the older samples) the same step stands out further and the error
+    its evidence allows is less noisy: c is 4.0 ‖w‖ over the estimate's window alone, 2.3,
+    1.6 and 1.2 ‖w‖ with one, two and three look-aheads more of the past.
 
     Parameters
     ----------
@@ -250,10 +259,21 @@ def step_shapes(offsets: np.ndarray, slope: np.ndarray) -> Tuple[np.ndarray, np.
         (k, m) unit shapes û and (k,) gains g / ‖u‖ (1/s), one per step time.
 
     """
-    inside = offsets[slope != 0.0]
+    shapes, gains = _shapes_at(offsets, slope, _step_times(offsets[slope != 0.0]))
+    keep = gains != 0.0
+    return shapes[keep], gains[keep]
+
+
+def _step_times(inside: np.ndarray) -> np.ndarray:
+    """Return the step times scanned for samples ``inside`` (s): interior, midpoints, 0."""
     ordered = np.sort(inside)
     times = np.concatenate((ordered[1:-1], 0.5 * (ordered[:-1] + ordered[1:]), [0.0]))
-    times = times[(times > ordered[0]) & (times < ordered[-1])]
+    return times[(times > ordered[0]) & (times < ordered[-1])]
+
+
+def _shapes_at(offsets: np.ndarray, slope: np.ndarray, times: np.ndarray
+               ) -> Tuple[np.ndarray, np.ndarray]:
+    """Return the unit shapes (k, m) and gains (k,) of jerk steps at ``times`` (s)."""
     samples = 0.5 * np.maximum(offsets[None, :] - times[:, None], 0.0) ** 2
     errors = samples @ slope - np.maximum(-times, 0.0)
     # What no quadratic explains, from the shorter side of the step (½(τ - t0)₊² and
@@ -264,8 +284,10 @@ def step_shapes(offsets: np.ndarray, slope: np.ndarray) -> Tuple[np.ndarray, np.
     basis = np.linalg.qr(np.vander(offsets / np.max(np.abs(offsets)), 3, increasing=True))[0]
     unexplained = shorter - (shorter @ basis) @ basis.T
     size = np.linalg.norm(unexplained, axis=1)
-    keep = size > 1e-12 * np.max(size)
-    return unexplained[keep] / size[keep, None], errors[keep] / size[keep]
+    # A step that leaves no residual (none here: the times are inside) has no gain.
+    seen = size > 1e-12 * np.max(size)
+    size = np.where(seen, size, 1.0)
+    return unexplained / size[:, None], np.where(seen, errors / size, 0.0)
 
 
 @functools.lru_cache(maxsize=None)
@@ -436,30 +458,31 @@ class _CentredWindow:
     Attributes
     ----------
     operator : numpy.ndarray
-        (3 + m + k, M) the window's M samples (the estimate's are the last m) to the fit's
-        coefficients (value, slope, half the curvature), its residual, and each of k jerk
-        steps' evidence: first the ``own`` ones, seen against the estimate's own fit, then
-        the same steps against a quadratic over all M samples.
+        (3 + m + k + [k + l], M) the window's M samples (the estimate's are the last m) to
+        the fit's coefficients (value, slope, half the curvature), its residual, and the
+        evidence of k jerk steps inside the estimate's window seen against its own fit;
+        with older samples, then of the same steps against a quadratic over all M samples
+        (the history scan) and of l steps among the older samples.
     steps : int
         Row of the first step's evidence (3 + m).
+    count : int
+        Steps k inside the estimate's window.
     norm : float
         ‖w‖ of the slope, 1/s.
     gains : numpy.ndarray
-        (k,) |g / ‖u‖| of each step, 1/s.
-    both : numpy.ndarray
-        (k,) the noise of the estimate and of the step's measurement per unit σ, 1/s: in
-        quadrature for the own steps (independent), in full for the others.
-    own : int
-        Steps seen against the estimate's own fit.
+        (k,) or (2k,) |g / ‖u‖| of each step, own scan then history scan, 1/s.
+    noise : numpy.ndarray
+        (k,) or (2k,) c of each step: per unit σ, the noise of the q̈ error its measured
+        evidence allows (the estimate's and the measurement's, correlated as they are), 1/s.
 
     """
 
     operator: np.ndarray
     steps: int
+    count: int
     norm: float
     gains: np.ndarray
-    both: np.ndarray
-    own: int
+    noise: np.ndarray
 
 
 def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
@@ -468,23 +491,64 @@ def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
     weights = fit_weights(inner, 2)
     slope = weights[1]
     norm = float(np.linalg.norm(slope))
-    shapes, gains = step_shapes(inner, slope)
-    both = np.sqrt(gains * gains + norm * norm)
-    own = len(gains)
+    times = _step_times(inner)
+    shapes, gains = _shapes_at(inner, slope, times)
     residual = np.eye(len(inner)) - np.vander(inner, 3, increasing=True) @ weights
-    if older:
-        # The same steps against a quadratic pinned by the older samples too: about twice
-        # the evidence for a step at the stamp, but the estimate's noise is no longer
-        # independent of it.
-        history, history_gains = step_shapes(offsets, np.concatenate((np.zeros(older), slope)))
-        gains = np.concatenate((gains, history_gains))
-        both = np.concatenate((both, np.abs(history_gains) + norm))
-    operator = np.zeros((3 + len(inner) + len(gains), len(offsets)))
-    operator[:3 + len(inner) + own, older:] = np.concatenate((weights, residual, shapes))
-    if older:
-        operator[3 + len(inner) + own:] = history
-    return _CentredWindow(operator=operator, steps=3 + len(inner), norm=norm,
-                          gains=np.abs(gains), both=both, own=own)
+    rows = np.zeros((3 + len(inner) + len(times), len(offsets)))
+    rows[:, older:] = np.concatenate((weights, residual, shapes))
+    # With S measured, a step's error is g S plus the noise (w - g û)·n: for the own fit
+    # (û ⟂ w) the two noises add in quadrature.
+    noise = [np.sqrt(gains * gains + norm * norm)]
+    scanned = [np.abs(gains)]
+    blocks = [rows]
+    if older > 1:
+        # The same steps against a quadratic pinned by the older samples too: more evidence
+        # for a step at the stamp, and the error it allows less noisy. It holds while no
+        # other step lies among the older samples: their own steps' evidence says so.
+        padded = np.concatenate((np.zeros(older), slope))
+        history, history_gains = _shapes_at(offsets, padded, times)
+        noise.append(np.linalg.norm(padded[None, :] - history_gains[:, None] * history,
+                                    axis=1))
+        scanned.append(np.abs(history_gains))
+        blocks += [history, _shapes_at(offsets, padded, offsets[1:older])[0]]
+    return _CentredWindow(operator=np.concatenate(blocks), steps=3 + len(inner),
+                          count=len(times), norm=norm, gains=np.concatenate(scanned),
+                          noise=np.concatenate(noise))
+
+
+def _step_bound(window: _CentredWindow, result: np.ndarray, sigma: np.ndarray,
+                history_limit: float) -> np.ndarray:
+    """
+    Bound the centred q̈ error per joint from the evidence of jerk steps, rad/s^2.
+
+    Every step time of the window is taken as a possible step of any size, seen or not:
+    the error of a step of measured evidence S is g S plus the noise of both, so at most
+    |g S| + 3σ c (c, ``window.noise``). The bound is the largest over the step times, each
+    taken in whichever scan bounds it tighter; the history scan only where no step stands
+    out (``history_limit`` σ) among the older samples, whose quadratic it assumes.
+
+    Parameters
+    ----------
+    window : _CentredWindow
+        The window's fit and steps.
+    result : numpy.ndarray
+        (rows, n) ``window.operator`` applied to the window's q̇ samples.
+    sigma : numpy.ndarray
+        (n,) noise of a q̇ sample, rad/s.
+    history_limit : float
+        Evidence (σ) of an older step from which the history scan is not used.
+
+    """
+    count, first = window.count, window.steps
+    scanned = len(window.gains)
+    evidence = np.abs(result[first:first + scanned])
+    totals = window.gains[:, None] * evidence + window.noise[:, None] * (3.0 * sigma)
+    bound = totals[:count]
+    if scanned > count:
+        older = np.abs(result[first + scanned:]).max(axis=0)
+        history = np.where(older <= history_limit * sigma, totals[count:], np.inf)
+        bound = np.minimum(bound, history)
+    return np.maximum(bound.max(axis=0), (3.0 * window.norm) * sigma)
 
 
 class JointStateBuffer:
@@ -792,9 +856,11 @@ class JointStateBuffer:
         # The look-ahead's span, widened where an irregular stream leaves fewer than
         # min_side_samples on a side.
         side = self.config.min_side_samples
-        # A look-ahead more of the past, where there is one, for the evidence of jerk steps.
+        # More of the past, where there is one, for the evidence of jerk steps.
+        history = self.config.history_lookaheads
         past, first, at = v_stamps.searchsorted(
-            (stamp - 2.0 * lookahead - slack, stamp - lookahead - slack, stamp)).tolist()
+            (stamp - (1.0 + history) * lookahead - slack, stamp - lookahead - slack,
+             stamp)).tolist()
         last, after = v_stamps.searchsorted((stamp + lookahead + slack, stamp),
                                             side='right').tolist()
         lo = min(first, at - side)
@@ -809,22 +875,15 @@ class JointStateBuffer:
         # residual along the step's shape).
         result = window.operator @ velocities.values[start:hi]
         residual = result[3:window.steps]
-        evidence = np.abs(result[window.steps:])
         # The spread of what the likeliest step leaves measures the noise; the stream's
         # noise is the floor.
-        likeliest = evidence[:window.own].max(axis=0)
+        likeliest = np.abs(result[window.steps:window.steps + window.count]).max(axis=0)
         left = (residual * residual).sum(axis=0) - likeliest * likeliest
         dof = len(residual) - 4
         spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0
         sigma = np.maximum(spread, self._noise)
+        bound = _step_bound(window, result, sigma, self.config.history_evidence)
         noise = window.norm * sigma
-        bound = 3.0 * noise
-        real = evidence > self.config.step_evidence * sigma
-        if real.any():
-            # The worst error of a step that stands out of the noise: its own, measured,
-            # plus 3σ of the estimate's noise and of the measurement's.
-            steps = window.gains[:, None] * evidence + 3.0 * window.both[:, None] * sigma
-            bound = np.maximum(bound, np.where(real, steps, 0.0).max(axis=0))
         ddq = result[1]
         return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=result[0],
                               ddq=ddq, ddq_uncertainty=bound, ddq_noise=noise), None

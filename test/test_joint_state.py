@@ -271,12 +271,13 @@ def test_centred_estimate_is_exact_for_a_constant_jerk_and_its_noise_matches_the
     measured = np.std(errors, axis=0)
     assert np.all(measured < 1.3 * theory) and np.all(measured > theory / 1.3)
     assert np.all(np.abs(np.mean(errors, axis=0)) < 0.2 * theory)
-    # Smooth motion: the bound is the noise's 3σ‖w‖, but where noise alone mimics a jerk
-    # step (2.5σ of evidence, scanned over the window's step times: about one stamp in ten).
+    # Smooth motion: no step is proven absent, so the bound covers at every stamp the
+    # largest step the noise could hide: about 1.5 times the noise's 3σ‖w‖, and it holds.
     bounds = np.array([buffer.state_at(float(t), centred=True)[0].ddq_uncertainty
-                       for t in stamps[40:-40]]) / (3.0 * theory)
-    assert np.all(np.abs(np.median(bounds, axis=0) - 1.0) < 0.15)
-    assert np.all(np.mean(bounds > 1.5, axis=0) < 0.15)
+                       for t in stamps[40:-40]])
+    ratio = np.median(bounds, axis=0) / (3.0 * theory)
+    assert np.all(ratio > 1.2) and np.all(ratio < 1.9)
+    assert np.mean(np.abs(errors) > bounds) < 0.003
 
 
 _REGULAR = H * np.arange(-10.0, 11.0)
@@ -346,13 +347,61 @@ def test_centred_bound_holds_at_every_stamp_through_acceleration_ramps(side, vel
 
 
 def test_centred_bound_through_acceleration_ramps_with_encoder_noise():
-    # σ 2e-4 rad/s: at 3σ of evidence a step is taken as real; one too faint errs by less
-    # than the evidence allows, so the bound is exceeded rarely and by little (the earlier
-    # bound, noise only: at 60 % of the stamps near a corner, up to 7 times).
+    # σ 2e-4 rad/s: every corner is covered whether its evidence stands out of the noise
+    # or not (the earlier bound, noise only below 2.5σ of evidence: exceeded at 0.2 % of
+    # the stamps, by up to 1.5 times; noise only: at 60 % near a corner, up to 7 times).
     errors, bounds = _ramps_run(2e-4, JointStateConfig(capacity=4096))
     ratio = errors / bounds
-    assert np.mean(ratio > 1.0) < 0.005
-    assert ratio.max() < 2.0
+    assert np.mean(ratio > 1.0) < 0.001
+    assert 0.5 < ratio.max() < 1.2
+
+
+def _corners_run(jerk, ramp, seed, config, seconds=6.0):
+    """
+    One joint, q̈ ramps of ``ramp`` s at ±``jerk`` between holds as long, σ 2e-4 rad/s.
+
+    Every corner is a step of the jerk by ``jerk`` rad/s³, a third of a sample off the
+    stamps; returns |error| / bound of the centred estimate at every settled stamp.
+    """
+    cells = int(round(ramp / 1e-4))
+    pattern = np.concatenate([np.full(cells, jerk), np.zeros(cells), np.full(cells, -jerk),
+                              np.zeros(cells)])
+    motion = _JerkMotion(np.tile(pattern, int(seconds / (4.0 * ramp)) + 1), 1e-4,
+                         T0 - H / 3.0, a0=0.0)
+    rng = np.random.default_rng(seed)
+    buffer = JointStateBuffer(['j'], config)
+    stamps = T0 + H * np.arange(int(seconds / H))
+    for t in stamps:
+        q, dq, _ = motion(t)
+        assert buffer.add(t, ['j'], [q], [dq + 2e-4 * rng.standard_normal()]) is None
+    ratios = []
+    for t in stamps[100:-30]:
+        state, reason = buffer.state_at(float(t), centred=True)
+        assert reason is None
+        ratios.append(abs(state.ddq[0] - motion(t)[2]) / state.ddq_uncertainty[0])
+    return np.array(ratios)
+
+
+@pytest.mark.parametrize('jerk, ramp', [(4.0, 0.15), (8.0, 0.15), (12.0, 0.15), (8.0, 0.05),
+                                        (40.0, 0.05)])
+def test_centred_bound_covers_faint_corners_the_noise_hides(jerk, ramp):
+    # Corners of 4-12 rad/s³ stand only 1-6σ out of the encoder noise: a bound that takes
+    # a step only once its evidence is seen (the earlier one, from 2.5σ) was exceeded at
+    # 1-5 % of the stamps, by up to 2.9 times. The oracle: the motion's analytic q̈.
+    config = JointStateConfig(capacity=4096)
+    ratios = np.concatenate([_corners_run(jerk, ramp, seed, config) for seed in range(2)])
+    assert np.mean(ratios > 1.0) < 0.003
+    assert 0.5 < ratios.max() < 1.2
+
+
+def test_history_scan_is_not_trusted_across_a_second_corner():
+    # 50 ms ramps: the history scan's older samples span the ramp's other corner, and its
+    # quadratic no longer holds there. Trusted anyway, its bound falls short by up to 4.6
+    # times; the older samples' own step evidence is what sets it aside.
+    trusting = JointStateConfig(capacity=4096, history_evidence=math.inf)
+    ratios = _corners_run(40.0, 0.05, 0, trusting)
+    assert np.mean(ratios > 1.0) > 0.02 and ratios.max() > 2.0
+    assert _corners_run(40.0, 0.05, 0, JointStateConfig(capacity=4096)).max() < 1.2
 
 
 def test_causal_estimate_waits_for_the_noise_estimate_and_its_window():

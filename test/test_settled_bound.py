@@ -62,10 +62,11 @@ def test_no_false_event_on_the_six_dof_cycle_with_the_exact_model(six_dof_params
     assert not flagged, f'{len(flagged)} samples flagged, from {flagged[0]} s'
     assert all(result.fault is None for stamp, result, _ in judged if stamp > WARM_UP)
     # The settled widening rose where the corners are and only there: its median stays
-    # at the noise's (moment axes within 0.07 N m), its peaks are several times that.
+    # near the noise's (moment axes within 0.1 N m: about 1.5 times the noise's 3σ, the
+    # faintest step the noise could hide), its peaks are several times that.
     moments = np.array([widening[3:] for stamp, widening in widenings if stamp > WARM_UP])
     median = np.median(moments, axis=0)
-    assert np.all(median < 0.07)
+    assert np.all(median < 0.1)
     assert np.max(moments) > 4.0 * np.max(median)
     assert np.mean(np.any(moments > 2.0 * median, axis=1)) < 0.3
 
