@@ -357,7 +357,7 @@ class Pipeline:
         if expected and frame_id != expected:
             return f'wrench in frame {frame_id!r}, expected {expected!r}'
         # A NaN or an infinity anywhere makes the sum non-finite: one check, not six.
-        if wrench.shape != (6,) or not math.isfinite(float(wrench.sum())):
+        if wrench.shape != (6,) or not math.isfinite(np.add.reduce(wrench)):
             return 'wrench is not finite'
         if not math.isfinite(stamp) or stamp <= 0.0:
             return f'wrench stamp {stamp} is not a valid time'
