@@ -235,6 +235,29 @@ def test_malformed_input_raises_value_error(parse, valid):
         parse(bytes(data))
 
 
+def test_remembered_frame_ids_and_names_never_stand_in_for_other_bytes():
+    # A stream repeats its frame id and names: the parser reuses what it decoded, but a
+    # message with other bytes there (same lengths), another byte order or too few bytes
+    # is read afresh.
+    def joints(frame_id, name, position, order='<'):
+        return bytes(joint_state_bytes(order, 1, 2, frame_id, name, position, [], []).data)
+
+    first = joints('base', ['joint1', 'joint2'], [0.1, 0.2])
+    assert cdr.parse_joint_state(first)[2:5] == ('base', ('joint1', 'joint2'), (0.1, 0.2))
+    assert cdr.parse_joint_state(joints('base', ['joint1', 'joint2'], [0.3, 0.4]))[2:5] \
+        == ('base', ('joint1', 'joint2'), (0.3, 0.4))
+    assert cdr.parse_joint_state(joints('link', ['jointA', 'joint2'], [0.5, 0.6]))[2:5] \
+        == ('link', ('jointA', 'joint2'), (0.5, 0.6))
+    assert cdr.parse_joint_state(joints('link', ['joint1', 'joint2'], [0.7, 0.8], '>'))[2:5] \
+        == ('link', ('joint1', 'joint2'), (0.7, 0.8))
+    cdr.parse_joint_state(first)
+    assert_truncations_raise(cdr.parse_joint_state, first, len(first))
+    for k in range(200):  # more frame ids than are remembered
+        frame_id = f'frame{k}'
+        assert cdr.parse_wrench_stamped(bytes(wrench_bytes('<', 1, 2, frame_id, [float(k)] * 6)
+                                              .data))[2:] == (frame_id, (float(k),) * 6)
+
+
 def test_joint_state_huge_counts_raise():
     data = valid_joint_state()
     # header 4, stamp 8, frame 'base': length 4 + 5 bytes + 3 padding -> names at 24

@@ -17,11 +17,15 @@ field (rmw may pad the buffer) are ignored.
 
 Malformed or truncated input raises :class:`ValueError` with what was wrong; a parser never
 returns part of a message.
+
+A stream repeats its frame ids and its joint names: the parsers remember the frame ids
+already decoded and the last joint-name block (its bytes and where it starts), and reuse
+them when the same bytes come again (the checks were made on those bytes).
 """
 
 from functools import lru_cache
 import struct
-from typing import Sequence, Tuple
+from typing import Dict, Sequence, Tuple
 
 # Encapsulation header -> struct byte order.
 _ORDERS = {b'\x00\x01': '<', b'\x00\x00': '>'}
@@ -103,14 +107,28 @@ def _float64s(data: bytes, offset: int, order: str, what: str,
     return _doubles(order, count).unpack_from(data, offset), end
 
 
+# Frame ids decoded so far: their bytes (NUL included) -> the string.
+_FRAME_IDS: Dict[bytes, str] = {}
+_MAX_FRAME_IDS = 64
+# The last joint-name block parsed: (byte order, offset, its bytes, the names).
+_last_names: Tuple[str, int, bytes, Tuple[str, ...]] = ('', -1, b'', ())
+
+
 def _header(data: bytes, order: str) -> Tuple[int, int, str, int]:
     """Read std_msgs/Header; return sec, nanosec, frame_id and the offset after it."""
     if len(data) < _STAMP_AND_LENGTH:
         raise ValueError(f'truncated CDR message: {len(data)} bytes, the header needs '
                          f'at least {_STAMP_AND_LENGTH}')
     sec, nanosec, length = _HEAD[order].unpack_from(data, _PREFIX)
-    frame_id = _string(data, _STAMP_AND_LENGTH, length, 'header.frame_id')
-    return sec, nanosec, frame_id, _STAMP_AND_LENGTH + length
+    end = _STAMP_AND_LENGTH + length
+    raw = bytes(data[_STAMP_AND_LENGTH:end]) if end <= len(data) else None
+    frame_id = _FRAME_IDS.get(raw)
+    if frame_id is None:
+        frame_id = _string(data, _STAMP_AND_LENGTH, length, 'header.frame_id')
+        if len(_FRAME_IDS) >= _MAX_FRAME_IDS:
+            _FRAME_IDS.clear()
+        _FRAME_IDS[raw] = frame_id
+    return sec, nanosec, frame_id, end
 
 
 def parse_stamp(data: bytes) -> float:
@@ -169,8 +187,24 @@ def parse_joint_state(data: bytes) -> Tuple[int, int, str, Tuple[str, ...],
         The bytes are truncated or malformed.
 
     """
+    global _last_names
     order = _order(data)
     sec, nanosec, frame_id, offset = _header(data, order)
+    last_order, start, block, names = _last_names
+    if start == offset and last_order == order and data[offset:offset + len(block)] == block:
+        offset += len(block)
+    else:
+        names, end = _names(data, offset, order)
+        _last_names = (order, offset, bytes(data[offset:end]), names)
+        offset = end
+    position, offset = _float64s(data, offset, order, 'position')
+    velocity, offset = _float64s(data, offset, order, 'velocity')
+    _float64s(data, offset, order, 'effort', skip=True)
+    return sec, nanosec, frame_id, names, position, velocity
+
+
+def _names(data: bytes, offset: int, order: str) -> Tuple[Tuple[str, ...], int]:
+    """Read a sequence of strings (the joint names); return it and the offset after it."""
     count, offset = _uint32(data, offset, order, 'the number of names')
     if count > (len(data) - offset) // 4:  # every string has at least its length
         raise ValueError(f'truncated CDR message: {count} names cannot fit in '
@@ -181,10 +215,7 @@ def parse_joint_state(data: bytes) -> Tuple[int, int, str, Tuple[str, ...],
         length, offset = _uint32(data, offset, order, f'the length of {what}')
         names.append(_string(data, offset, length, what))
         offset += length
-    position, offset = _float64s(data, offset, order, 'position')
-    velocity, offset = _float64s(data, offset, order, 'velocity')
-    _float64s(data, offset, order, 'effort', skip=True)
-    return sec, nanosec, frame_id, tuple(names), position, velocity
+    return tuple(names), offset
 
 
 @lru_cache(maxsize=16)
