@@ -296,6 +296,49 @@ def test_a_flood_of_wrenches_does_not_starve_the_services(make_cell):
     assert cell.get_param('tare.samples') == 100
 
 
+def test_a_flood_does_not_starve_the_services_of_the_node_s_main(tmp_path):
+    # As the in-process flood test, against the process main runs (its own executor and
+    # spin loop): ~/tare, twice, and /diagnostics keep being served.
+    log_path = tmp_path / 'detector.log'
+    namespace = '/flood_main'
+    with open(log_path, 'w') as log, rh.ros_context(DOMAIN) as context:
+        process = subprocess.Popen(
+            [sys.executable, '-m', 'collision_detector.ros.node', '--ros-args', '-r',
+             f'__ns:={namespace}', '-r', f'/diagnostics:={namespace}/diagnostics', '-p',
+             'diagnostics.period:=0.2', '-p', 'tare.timeout:=5.0', '--params-file',
+             str(tn.PAPER_ROBOT)], env=_env(), stdout=log, stderr=subprocess.STDOUT)
+        node = rclpy.create_node('client', namespace=namespace, context=context)
+        flags, diagnostics = [], []
+        node.create_subscription(Bool, 'collision_detector/collision',
+                                 lambda msg: flags.append(msg.data), 1000)
+        node.create_subscription(DiagnosticArray, 'diagnostics', diagnostics.append, 100)
+        tare = node.create_client(Trigger, 'collision_detector/tare')
+        spinner = rh.Spinner(context, [node])
+        flood = None
+        try:
+            assert tare.wait_for_service(timeout_sec=30.0), 'the detector did not start'
+            flood = subprocess.Popen([sys.executable, '-c', FLOOD, str(REPO_ROOT / 'test'),
+                                      namespace, '90'], env=_env())
+            assert rh.wait_for(lambda: len(flags) > 1000, 30.0), 'no flood arrived'
+            for attempt in (1, 2):
+                answer = tare.call_async(Trigger.Request())
+                assert rh.wait_for(answer.done, 30.0) and flood.poll() is None, \
+                    f'~/tare ({attempt}) was not answered during the flood'
+                assert answer.result().success, answer.result().message
+            moment = len(diagnostics)
+            assert rh.wait_for(lambda: len(diagnostics) >= moment + 3, 30.0) \
+                and flood.poll() is None, '/diagnostics stopped during the flood'
+            process.send_signal(signal.SIGINT)
+            status = process.wait(30.0)
+        finally:
+            for child in (flood, process):
+                if child is not None and child.poll() is None:
+                    child.kill()
+                    child.wait()
+            spinner.shutdown()
+    assert status == 0, log_path.read_text(errors='replace')[-2000:]
+
+
 # -- silence is detectable downstream -----------------------------------------------------
 
 
