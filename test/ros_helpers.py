@@ -61,8 +61,8 @@ class Spinner:
     A node under test then serves its callbacks as it does in production (one thread),
     whatever the test's own node is doing. Each thread spins with ``spin_once`` until told
     to stop, as the node's ``main`` does: ``shutdown`` then joins the threads *before* it
-    destroys a node or an executor, so no entity is destroyed while a wait set holds it
-    (destroying them under a spinning executor crashed rclpy in ``destroy_node``).
+    shuts an executor down or destroys a node, so no entity is destroyed while a wait set
+    holds it (destroying them under a spinning executor crashed rclpy in ``destroy_node``).
     """
 
     POLL = 0.02  # s: the longest a thread waits before it sees the stop request
@@ -99,10 +99,13 @@ class Spinner:
         if alive:  # destroying the nodes under a running callback would crash the process
             raise RuntimeError(f'{len(alive)} executor thread(s) still in a callback after '
                                f'{timeout:g} s; nodes left alive')
-        for node in self.nodes:
-            node.destroy_node()
+        # Executors first, as the node's main does: a node destroyed while its executor
+        # still has a guard condition triggers it (Node._wake_executor), and that trigger
+        # crashed the process now and then after a flood.
         for executor in self._executors:
             executor.shutdown(timeout_sec=0.0)
+        for node in self.nodes:
+            node.destroy_node()
         if self.errors:
             raise self.errors[0]
 

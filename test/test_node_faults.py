@@ -242,27 +242,51 @@ def test_a_recurring_error_makes_the_process_exit_non_zero(tmp_path):
 
 
 FLOOD = """
-import sys, time
+import signal, sys, time
 import rclpy
+from rclpy.signals import SignalHandlerOptions
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 sys.path.insert(0, sys.argv[1])
 import ros_helpers as rh
 import test_node as tn
-rclpy.init()
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+stop = []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
 node = rclpy.create_node('flood', namespace=sys.argv[2])
 wrenches = node.create_publisher(WrenchStamped, 'wrench', 1000)
 joints = node.create_publisher(JointState, 'joint_states', 1000)
-while not wrenches.get_subscription_count():
+while not wrenches.get_subscription_count() and not stop:
     time.sleep(0.01)
 stamp, count, ends = tn.T0, 0, time.monotonic() + float(sys.argv[3])
 load = tn.static_load_at_zero()
-while time.monotonic() < ends:
+while time.monotonic() < ends and not stop:
     if count % 2 == 0:
         joints.publish(rh.joint_state_msg(stamp + tn.JOINT_LEAD, tn.NAMES, (0.0,) * 3))
     wrenches.publish(rh.wrench_msg(stamp, load))
     stamp, count = stamp + tn.DT, count + 1
+node.destroy_node()
+rclpy.try_shutdown()
 """
+
+
+def _end_flood(flood, node, topic: str, others: int):
+    """
+    Stop a flood process cleanly and wait until ``node`` sees its writers gone.
+
+    A killed writer leaves its readers matched until its lease runs out; destroying the
+    flooded node meanwhile crashed the test process in rclpy's ``destroy_node`` now and then.
+    ``others``: the writers on ``topic`` that stay (the test's own).
+    """
+    if flood.poll() is None:
+        flood.terminate()
+        try:
+            flood.wait(10.0)
+        except subprocess.TimeoutExpired:
+            flood.kill()
+            flood.wait()
+    rh.wait_for(lambda: 'flood' not in node.get_node_names(), 10.0)
+    rh.wait_for(lambda: node.count_publishers(topic) <= others, 10.0)
 
 
 def test_a_flood_of_wrenches_does_not_starve_the_services(make_cell):
@@ -286,8 +310,7 @@ def test_a_flood_of_wrenches_does_not_starve_the_services(make_cell):
             and flood.poll() is None, '/diagnostics stopped during the flood'
         load = cell.diagnostics[-1].status[1]
     finally:
-        flood.kill()
-        flood.wait()
+        _end_flood(flood, cell.driver, f'{cell.namespace}/wrench', others=1)
     assert load.name == 'collision_detector: load'
     values = {entry.key: entry.value for entry in load.values}
     # The overload is visible: wake-ups ended on the budget, samples lost in the queue.
@@ -330,10 +353,11 @@ def test_a_flood_does_not_starve_the_services_of_the_node_s_main(tmp_path):
             process.send_signal(signal.SIGINT)
             status = process.wait(30.0)
         finally:
-            for child in (flood, process):
-                if child is not None and child.poll() is None:
-                    child.kill()
-                    child.wait()
+            if flood is not None:
+                _end_flood(flood, node, f'{namespace}/wrench', others=0)
+            if process.poll() is None:
+                process.kill()
+                process.wait()
             spinner.shutdown()
     assert status == 0, log_path.read_text(errors='replace')[-2000:]
 
