@@ -24,11 +24,10 @@ Processes of the DDS benchmark (``bench/dds.py``): the cell's driver, a receiver
 ``python -m bench.dds_publisher contract``
     The floor of any node meeting the public contract, without its computation: node
     ``contract_relay`` takes ``wrench`` and ``joint_states`` as the detector does (raw,
-    the detector's QoS, queued samples taken in a loop per wake-up, joint states not waking
-    the executor, the detector's executor and spin loop) and publishes, per wrench, one
-    ``~/collision`` Bool (false) and one ``~/compensated_wrench`` (the reading itself, same
-    stamp and frame), parsed and serialized with ``collision_detector.ros.cdr`` and the
-    detector's QoS.
+    the detector's QoS, queued samples taken in a loop per wake-up, the detector's
+    executor and spin loop) and publishes, per wrench, one ``~/collision`` Bool (false) and
+    one ``~/compensated_wrench`` (the reading itself, same stamp and frame), parsed and
+    serialized with ``collision_detector.ros.cdr`` and the detector's QoS.
 """
 
 import argparse
@@ -282,7 +281,7 @@ def relay(args) -> int:
 def contract(args) -> int:
     """Spin the contract relay until SIGINT or SIGTERM (see the module's docstring)."""
     from collision_detector.ros import cdr
-    from collision_detector.ros.node import JOINT_STATE_POLL, spin, TakenByTheNode
+    from collision_detector.ros.node import spin
     from collision_detector.ros.qos import COLLISION_QOS, EVENT_QOS, SENSOR_QOS
     from collision_detector.ros.rclpy_private import take, take_with_arrival
     from geometry_msgs.msg import WrenchStamped
@@ -316,9 +315,8 @@ def contract(args) -> int:
 
     wrenches = node.create_subscription(WrenchStamped, 'wrench', on_wrench, SENSOR_QOS,
                                         raw=True)
-    joints = node.create_subscription(JointState, 'joint_states', lambda _: None,
-                                      SENSOR_QOS, raw=True, callback_group=TakenByTheNode())
-    node.create_timer(JOINT_STATE_POLL, drain)
+    joints = node.create_subscription(JointState, 'joint_states', lambda _: drain(),
+                                      SENSOR_QOS, raw=True)
     try:
         spin(node, stop.is_set)  # as the detector's main spins
     finally:

@@ -35,7 +35,6 @@ from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import rclpy
-from rclpy.callback_groups import CallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
@@ -64,32 +63,8 @@ from ..pipeline import Pipeline
 from ..replay import JOINTS_AHEAD
 
 LOG_THROTTLE = 5.0
-# s; while no wrench comes for this long, a timer takes the queued joint states (else each
-# wrench's wake-up takes them): their outputs (settled samples, diagnostics) wait no longer.
-JOINT_STATE_POLL = 0.05
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
-
-
-class TakenByTheNode(CallbackGroup):
-    """
-    A callback group whose entities the executor never waits for nor runs.
-
-    Its subscriptions' messages are taken by the node itself (``rclpy_private.take``): rclpy's
-    executor rebuilds its wait set at every wake-up, each entity in it costing Python time,
-    and a wake-up costs more than the core per sample.
-    """
-
-    def can_execute(self, entity) -> bool:
-        """Never: the executor leaves the entity out of its wait set."""
-        return False
-
-    def beginning_execution(self, entity) -> bool:
-        """Never: nothing of this group is executed by an executor."""
-        return False
-
-    def ending_execution(self, entity):
-        """Nothing began."""
 
 
 class CollisionDetectorNode(Node):
@@ -147,13 +122,8 @@ class CollisionDetectorNode(Node):
         # raw: the callbacks and take() get the serialized bytes, parsed by cdr.
         self._wrench_sub = self.create_subscription(WrenchStamped, 'wrench', self._on_wrench,
                                                     SENSOR_QOS, raw=True)
-        # Joint states do not wake the executor (500 Hz of wake-ups saved): each wrench's
-        # wake-up takes those queued, and so does a timer while no wrench comes.
-        self._joint_sub = self.create_subscription(JointState, 'joint_states', lambda _: None,
-                                                   SENSOR_QOS, raw=True,
-                                                   callback_group=TakenByTheNode())
-        self._last_wrench = -math.inf  # monotonic s of the last wrench wake-up
-        self.create_timer(JOINT_STATE_POLL, self._poll_joint_states)
+        self._joint_sub = self.create_subscription(JointState, 'joint_states',
+                                                   self._on_joint_state, SENSOR_QOS, raw=True)
         self._tare = TareService(self, self.pipeline, lambda: self._settings.tare_timeout)
         self.create_timer(self._settings.diagnostics_period, self._guarded_diagnostics)
 
@@ -203,15 +173,16 @@ class CollisionDetectorNode(Node):
         """Why the node should be restarted (an error kept recurring), None while sound."""
         return self._guard.fatal
 
-    def _poll_joint_states(self):
-        """Take the queued input if no wrench came for JOINT_STATE_POLL (wrenches first)."""
-        if time.monotonic() - self._last_wrench >= JOINT_STATE_POLL:
-            self._budget.start()
-            self._drain()
+    def _on_joint_state(self, msg: bytes):
+        self._budget.start()
+        held, self._held_joint_state = self._held_joint_state, None
+        if held is not None:  # older than this one
+            self._guarded_joint_state(held[1])
+        self._guarded_joint_state(msg)
+        self._drain()
 
     def _on_wrench(self, msg: bytes):
         self._budget.start()
-        self._last_wrench = time.monotonic()
         # Joint states that arrived meanwhile come first: the wrench is judged with them.
         self._joint_states_for(msg)
         self._guarded_wrench(msg)
