@@ -134,18 +134,8 @@ def _pick(candidates: np.ndarray, distances: np.ndarray
           ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pick per polyline the candidate (..., k - 1, 3) of least distance (..., k - 1)."""
     best = distances.argmin(axis=-1)
-    return _take(candidates, best), distances.min(axis=-1), best
-
-
-def _take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """Pick ``values[..., index, :]`` per leading element: (..., k, 3), (...) -> (..., 3)."""
-    flat = values.reshape((-1,) + values.shape[index.ndim:])
-    return flat[np.arange(len(flat)), index.reshape(-1)].reshape(index.shape + values.shape[-1:])
-
-
-def _norm(vectors: np.ndarray, keepdims: bool = False) -> np.ndarray:
-    """Euclidean norms along the last axis, as :func:`numpy.linalg.norm` (without its checks)."""
-    return np.sqrt(np.add.reduce(vectors * vectors, axis=-1, keepdims=keepdims))
+    return (np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :],
+            np.take_along_axis(distances, best[..., None], axis=-1)[..., 0], best)
 
 
 def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarray,
@@ -173,8 +163,9 @@ def surface_entry(points: np.ndarray, upstream: np.ndarray, polylines: np.ndarra
     """
     starts, spans = _segments(polylines)
     _, _, nearest = _nearest_on_segments(polylines, points)
-    start, span = _take(starts, nearest), _take(spans, nearest)
-    norm = _norm(span, keepdims=True)
+    start = np.take_along_axis(starts, nearest[..., None, None], axis=-2)[..., 0, :]
+    span = np.take_along_axis(spans, nearest[..., None, None], axis=-2)[..., 0, :]
+    norm = np.linalg.norm(span, axis=-1, keepdims=True)
     axis = np.where(norm > 1e-9, span / np.maximum(norm, 1e-9), 0.0)
 
     def across(vector):
@@ -197,7 +188,7 @@ def _nearest_on_segments(polylines: np.ndarray, points: np.ndarray
     along = np.einsum('...i,...i->...', points[..., None, :] - starts, spans)
     u = (along / np.maximum(length2, 1e-18)).clip(0.0, 1.0)
     candidates = starts + u[..., None] * spans
-    return _pick(candidates, _norm(points[..., None, :] - candidates))
+    return _pick(candidates, np.linalg.norm(points[..., None, :] - candidates, axis=-1))
 
 
 def nearest_on_polylines(polylines: np.ndarray, points: np.ndarray
@@ -222,7 +213,7 @@ def lines_nearest_polylines(origins: np.ndarray, directions: np.ndarray,
     ``across`` the projection perpendicular to the line: a quadratic in u, minimised on
     [0, 1].
     """
-    directions = directions / _norm(directions, keepdims=True)
+    directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
     starts, spans = _segments(polylines)
 
     def across(vectors):
@@ -235,7 +226,7 @@ def lines_nearest_polylines(origins: np.ndarray, directions: np.ndarray,
     on_segment = starts + u[..., None] * spans
     along = np.einsum('...si,...i->...s', on_segment - origins[..., None, :], directions)
     on_line = origins[..., None, :] + along[..., None] * directions[..., None, :]
-    nearest, distances, _ = _pick(on_line, _norm(on_segment - on_line))
+    nearest, distances, _ = _pick(on_line, np.linalg.norm(on_segment - on_line, axis=-1))
     return nearest, distances
 
 

@@ -66,11 +66,11 @@ class Prediction:
     sensitivity : numpy.ndarray or None
         (6, n) |B|, N and N m per rad/s^2 (immediate predictions only).
     path : numpy.ndarray or None
-        (3, 12) coefficients of 1, age and age² of the load (N, N/s, N/s², N m likewise)
-        along the held-q̈ motion (a parabola through the load, at half the timeout and at
-        the timeout), then of the widening before the drift of q̇ and q (``widening``, its
-        growth under the jerk bound per s of age, 0); computed when first asked for, so
-        that a wrench sample's load and widening are one product.
+        (4, 12) coefficients of 1, age, age² and jerk bound × age: of the load (N, N/s,
+        N/s², 0; N m likewise) along the held-q̈ motion (a parabola through the load, at
+        half the timeout and at the timeout), then of the widening before the drift of q̇
+        and q (``widening``, 0, 0, ``growth``); computed when first asked for, so that a
+        wrench sample's load and widening are one product.
     growth : numpy.ndarray or None
         (6,) row sums of |B| (``sensitivity``), the widening's growth per rad/s³ of jerk
         and s of age, computed when first asked for.
@@ -164,10 +164,6 @@ class LoadPredictor:
     def reconfigure(self, config: JointStateConfig):
         """Take new joint-state settings at run time (the buffer's capacity is kept)."""
         self._joints.configure(config)
-        for prediction in self._immediate:
-            if prediction.path is not None:
-                # The widening grows under the new jerk bound from the next sample on.
-                prediction.path[1, 6:] = prediction.growth * config.max_jerk
 
     @property
     def lookahead(self) -> float:
@@ -347,8 +343,8 @@ class LoadPredictor:
         path = prediction.path
         if path is None:
             path = prediction.path = self._path(prediction)
-        both = np.array((1.0, age, age * age)) @ path
-        jerk = self._joints.config.max_jerk
+        jerk = self.config.max_jerk
+        both = np.array((1.0, age, age * age, jerk * age)) @ path
         if 0.5 * jerk * age * age <= _DRIFT_FLOOR:
             return both[:6], both[6:]
         return both[:6], both[6:] + self._drift(prediction, age)
@@ -363,14 +359,14 @@ class LoadPredictor:
         ddq = state.ddq
         # q at T/2 and T, then q̇ there.
         held = nodes[1] @ np.array((state.q, state.dq, ddq))
-        path = np.zeros((3, 12))
+        path = np.zeros((4, 12))
         path[0, :6] = prediction.load
-        path[1:, :6] = nodes[2] @ np.array((prediction.load, wrench(held[0], held[2], ddq),
-                                            wrench(held[1], held[3], ddq)))
+        path[1:3, :6] = nodes[2] @ np.array((prediction.load, wrench(held[0], held[2], ddq),
+                                             wrench(held[1], held[3], ddq)))
         if prediction.growth is None:
             prediction.growth = prediction.sensitivity @ np.ones(self.dynamics.n)
         path[0, 6:] = prediction.widening
-        path[1, 6:] = prediction.growth * self._joints.config.max_jerk
+        path[3, 6:] = prediction.growth
         return path
 
     def _drift(self, prediction: Prediction, age: float) -> np.ndarray:
@@ -433,14 +429,12 @@ class LoadPredictor:
         if stamps[-1] < low or stamps[0] > high:
             return None
         times = np.asarray(stamps, dtype=float)
-        changes = self._current_changes()
         before, after = settled[last - 1], settled[last]
-        if not changes and stamps[0] >= before.stamp:
+        if stamps[0] >= before.stamp:
             # All between the last two (the stamps of one joint-state period: the usual case).
-            weight = ((times - before.stamp) / (after.stamp - before.stamp))[:, None]
-            return (times <= after.stamp, before.load + weight * (after.load - before.load),
-                    before.widening + weight * (after.widening - before.widening))
-        groups = []  # (first row, end, loads, widenings)
+            return (times <= after.stamp, *self._between_many(before, after, times))
+        inside = np.zeros(count, dtype=bool)
+        load, widening = np.empty((count, 6)), np.empty((count, 6))
         i = j = 0
         while i < count:
             stamp = stamps[i]
@@ -454,30 +448,24 @@ class LoadPredictor:
             before, after = settled[j], settled[j + 1]
             end = (bisect.bisect_right if j == last - 1 else bisect.bisect_left)(
                 stamps, after.stamp, i + 1)
-            group = times[i:end]
-            weight = ((group - before.stamp) / (after.stamp - before.stamp))[:, None]
-            load = before.load + weight * (after.load - before.load)
-            for changed, change in changes:
-                earlier = np.flatnonzero(group <= changed)
-                if earlier.size:
-                    first = self._payload_map(before)
-                    payload_map = first + weight[earlier, :, None] * (
-                        self._payload_map(after) - first)
-                    load[earlier] -= payload_map @ change
-            groups.append((i, end, load,
-                           before.widening + weight * (after.widening - before.widening)))
-            i = end
-        if not groups:
-            return None
-        if len(groups) == 1 and groups[0][1] - groups[0][0] == count:
-            return np.ones(count, dtype=bool), groups[0][2], groups[0][3]
-        inside = np.zeros(count, dtype=bool)
-        load, widening = np.empty((count, 6)), np.empty((count, 6))
-        for i, end, group_load, group_widening in groups:
             inside[i:end] = True
-            load[i:end] = group_load
-            widening[i:end] = group_widening
-        return inside, load, widening
+            load[i:end], widening[i:end] = self._between_many(before, after, times[i:end])
+            i = end
+        return (inside, load, widening) if inside.any() else None
+
+    def _between_many(self, before: Prediction, after: Prediction, times: np.ndarray
+                      ) -> Tuple[np.ndarray, np.ndarray]:
+        """:meth:`_between` at (k,) stamps ``times`` (s): (k, 6) loads and widenings."""
+        weight = ((times - before.stamp) / (after.stamp - before.stamp))[:, None]
+        load = before.load + weight * (after.load - before.load)
+        for changed, change in self._current_changes():
+            earlier = np.flatnonzero(times <= changed)
+            if earlier.size:
+                first = self._payload_map(before)
+                payload_map = first + weight[earlier, :, None] * (
+                    self._payload_map(after) - first)
+                load[earlier] -= payload_map @ change
+        return load, before.widening + weight * (after.widening - before.widening)
 
     def current_poses(self) -> Optional[np.ndarray]:
         """Link placements (n + 1, 4, 4) at the newest joint state, None before one."""

@@ -8,6 +8,7 @@ little later instead of never), and feed the localizer: it sees only settled sam
 """
 
 from collections import deque
+from dataclasses import replace
 import math
 from typing import Callable, Optional, Tuple
 
@@ -153,12 +154,8 @@ class SettledStage:
             placed = estimate
             if estimate is not None and poses is not None:
                 pose = poses[estimate.link]
-                placed = ContactEstimate(
-                    point=pose[:3, :3] @ estimate.link_point + pose[:3, 3],
-                    link_point=estimate.link_point, force=estimate.force, link=estimate.link,
-                    residual=estimate.residual, conditioning=estimate.conditioning,
-                    well_conditioned=estimate.well_conditioned,
-                    distance_to_link=estimate.distance_to_link, frames=estimate.frames)
+                placed = replace(estimate,
+                                 point=pose[:3, :3] @ estimate.link_point + pose[:3, 3])
             # Placed once per estimate and joint state, not once per wrench sample.
             self._placed = (estimate, version, placed)
         return self._placed[2]

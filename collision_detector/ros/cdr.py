@@ -18,14 +18,15 @@ field (rmw may pad the buffer) are ignored.
 Malformed or truncated input raises :class:`ValueError` with what was wrong; a parser never
 returns part of a message.
 
-A stream repeats its frame ids and its joint names: the parsers remember the frame ids
-already decoded and the last joint-name block (its bytes and where it starts), and reuse
-them when the same bytes come again (the checks were made on those bytes).
+A stream repeats its frame ids and its joint names: the parsers keep the frame ids already
+decoded (an LRU cache on their bytes) and the last joint-name block (its bytes and where
+it starts), and reuse them when the same bytes come again (the checks were made on those
+bytes).
 """
 
 from functools import lru_cache
 import struct
-from typing import Dict, Sequence, Tuple
+from typing import Sequence, Tuple
 
 # Encapsulation header -> struct byte order.
 _ORDERS = {b'\x00\x01': '<', b'\x00\x00': '>'}
@@ -107,9 +108,6 @@ def _float64s(data: bytes, offset: int, order: str, what: str,
     return _doubles(order, count).unpack_from(data, offset), end
 
 
-# Frame ids decoded so far: their bytes (NUL included) -> the string.
-_FRAME_IDS: Dict[bytes, str] = {}
-_MAX_FRAME_IDS = 64
 # The last joint-name block parsed: (byte order, offset, its bytes, the names).
 _last_names: Tuple[str, int, bytes, Tuple[str, ...]] = ('', -1, b'', ())
 
@@ -121,14 +119,15 @@ def _header(data: bytes, order: str) -> Tuple[int, int, str, int]:
                          f'at least {_STAMP_AND_LENGTH}')
     sec, nanosec, length = _HEAD[order].unpack_from(data, _PREFIX)
     end = _STAMP_AND_LENGTH + length
-    raw = bytes(data[_STAMP_AND_LENGTH:end]) if end <= len(data) else None
-    frame_id = _FRAME_IDS.get(raw)
-    if frame_id is None:
-        frame_id = _string(data, _STAMP_AND_LENGTH, length, 'header.frame_id')
-        if len(_FRAME_IDS) >= _MAX_FRAME_IDS:
-            _FRAME_IDS.clear()
-        _FRAME_IDS[raw] = frame_id
-    return sec, nanosec, frame_id, end
+    if end > len(data):
+        _string(data, _STAMP_AND_LENGTH, length, 'header.frame_id')  # raises: truncated
+    return sec, nanosec, _frame_id(bytes(data[_STAMP_AND_LENGTH:end])), end
+
+
+@lru_cache(maxsize=64)
+def _frame_id(raw: bytes) -> str:
+    """Decode a frame id from its bytes (NUL included); ValueError when malformed."""
+    return _string(raw, 0, len(raw), 'header.frame_id')
 
 
 def parse_stamp(data: bytes) -> float:
