@@ -63,6 +63,11 @@ from ..pipeline import Pipeline
 from ..replay import JOINTS_AHEAD
 
 LOG_THROTTLE = 5.0
+# Wrench samples judged between two flushes of the outputs within a wake-up: a burst of
+# publications costs a third per message of publications spread between judgements (the
+# reader is awake for the whole burst instead of woken for each), and ten samples' work
+# (under a millisecond) is what the first flag of a burst waits at most for it.
+FLUSH_EVERY = 10
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
 
@@ -106,7 +111,10 @@ class CollisionDetectorNode(Node):
         self._guard = ErrorGuard(self.get_logger())
         self._budget = Budget()
         self._lag = Lag()
-        self._published = False  # the current wrench sample's flag is out
+        self._published = False  # the current wrench sample's flag is out (or queued)
+        # Serialized outputs judged but not yet published (see _flush): flags, compensated.
+        self._flags: list = []
+        self._compensated: list = []
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -175,18 +183,43 @@ class CollisionDetectorNode(Node):
 
     def _on_joint_state(self, msg: bytes):
         self._budget.start()
-        held, self._held_joint_state = self._held_joint_state, None
-        if held is not None:  # older than this one
-            self._guarded_joint_state(held[1])
-        self._guarded_joint_state(msg)
-        self._drain()
+        try:
+            held, self._held_joint_state = self._held_joint_state, None
+            if held is not None:  # older than this one
+                self._guarded_joint_state(held[1])
+            self._guarded_joint_state(msg)
+            self._drain()
+        finally:
+            self._flush()
 
     def _on_wrench(self, msg: bytes):
         self._budget.start()
-        # Joint states that arrived meanwhile come first: the wrench is judged with them.
-        self._joint_states_for(msg)
-        self._guarded_wrench(msg)
-        self._drain()
+        try:
+            # Joint states that arrived meanwhile come first: the wrench is judged with them.
+            self._joint_states_for(msg)
+            self._guarded_wrench(msg)
+            self._drain()
+        finally:
+            self._flush()
+
+    def _flush(self):
+        """
+        Publish the flags and compensated wrenches judged since the last flush, in order.
+
+        Each topic's messages go out in a row: the middleware's cost per message is then
+        that of a burst, not of a message alone.
+        """
+        flags, compensated = self._flags, self._compensated
+        if flags:
+            self._flags = []
+            publish = self._collision_pub.publish
+            for data in flags:
+                publish(data)
+        if compensated:
+            self._compensated = []
+            publish = self._compensated_pub.publish
+            for data in compensated:
+                publish(data)
 
     def _drain(self):
         """
@@ -195,8 +228,10 @@ class CollisionDetectorNode(Node):
         rclpy's executor costs more per wake-up than the core costs per sample; taking a
         burst of queued samples in one wake-up is what lets the node keep up at kHz rates.
         The budget bounds the burst: what is left is taken at the next wake-up, after the
-        executor served the timers and services that are ready.
+        executor served the timers and services that are ready. The outputs go out every
+        :data:`FLUSH_EVERY` samples.
         """
+        judged = 0
         while self._budget.left():
             taken = take_with_arrival(self._wrench_sub)
             if taken is None:
@@ -208,6 +243,9 @@ class CollisionDetectorNode(Node):
                 self._stale_wrench(taken[0], waited)
             else:
                 self._guarded_wrench(taken[0])
+            judged += 1
+            if judged % FLUSH_EVERY == 0:
+                self._flush()
         self._budget.exhausted()
 
     def _drain_joint_states(self, until: float = math.inf):
@@ -260,7 +298,7 @@ class CollisionDetectorNode(Node):
         except Exception as error:  # the boundary: nothing unexpected ends the node
             self._caught('wrench sample', error)
             if not self._published:
-                self._collision_pub.publish(cdr.BOOL_TRUE)  # unknown: unsafe
+                self._flags.append(cdr.BOOL_TRUE)  # unknown: unsafe
 
     def _guarded_diagnostics(self):
         try:
@@ -299,7 +337,7 @@ class CollisionDetectorNode(Node):
         result = self.pipeline.process(stamp, np.array(wrench), frame_id)
         frame = self._config.sensor_frame_id or frame_id
 
-        self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        self._flags.append(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True
         if result.compensated is not None:
             self._headers.append((stamp, sec, nanosec, frame))
@@ -318,7 +356,7 @@ class CollisionDetectorNode(Node):
 
     def _stale_wrench(self, data: bytes, waited: float):
         """Flag a sample that waited ``waited`` s unsafe without judging it (catch up)."""
-        self._collision_pub.publish(cdr.BOOL_TRUE)
+        self._flags.append(cdr.BOOL_TRUE)
         try:
             sec, nanosec, frame_id, _ = cdr.parse_wrench_stamped(data)
         except ValueError:
@@ -347,7 +385,7 @@ class CollisionDetectorNode(Node):
         for it and the stamp history the stop check uses is left alone.
         """
         result = self.pipeline.process(math.nan, np.full(6, np.nan), self._config.sensor_frame_id)
-        self._collision_pub.publish(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        self._flags.append(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True
         fault = f'malformed wrench message: {error}'
         self._diagnostics.wrench(None, '', fault)
@@ -376,7 +414,7 @@ class CollisionDetectorNode(Node):
                 headers.popleft()  # judged, never settled (e.g. a reset came between)
             if headers and headers[0][0] == stamp:
                 _, sec, nanosec, frame = headers.popleft()
-                self._compensated_pub.publish(cdr.serialize_wrench_stamped(
+                self._compensated.append(cdr.serialize_wrench_stamped(
                     sec, nanosec, frame, compensated.tolist()))
 
     def _on_collision_edge(self, active: bool, stamp: float, sec: int, nanosec: int,
