@@ -516,7 +516,7 @@ def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
                           noise=np.concatenate(noise))
 
 
-def _step_bound(window: _CentredWindow, result: np.ndarray, sigma: np.ndarray,
+def _step_bound(window: _CentredWindow, evidence: np.ndarray, sigma: np.ndarray,
                 history_limit: float) -> np.ndarray:
     """
     Bound the centred q̈ error per joint from the evidence of jerk steps, rad/s^2.
@@ -531,24 +531,26 @@ def _step_bound(window: _CentredWindow, result: np.ndarray, sigma: np.ndarray,
     ----------
     window : _CentredWindow
         The window's fit and steps.
-    result : numpy.ndarray
-        (rows, n) ``window.operator`` applied to the window's q̇ samples.
+    evidence : numpy.ndarray
+        (n, 2k + l or k) |S| of every step, a row per joint: the rows of
+        ``window.operator`` applied to the window's q̇ samples past the residual, as
+        magnitudes, transposed.
     sigma : numpy.ndarray
         (n,) noise of a q̇ sample, rad/s.
     history_limit : float
         Evidence (σ) of an older step from which the history scan is not used.
 
     """
-    count, first = window.count, window.steps
+    count = window.count
     scanned = len(window.gains)
-    evidence = np.abs(result[first:first + scanned])
-    totals = window.gains[:, None] * evidence + window.noise[:, None] * (3.0 * sigma)
-    bound = totals[:count]
+    totals = evidence[:, :scanned] * window.gains + (3.0 * sigma)[:, None] * window.noise
+    bound = totals[:, :count].max(axis=1)
     if scanned > count:
-        older = np.abs(result[first + scanned:]).max(axis=0)
-        history = np.where(older <= history_limit * sigma, totals[count:], np.inf)
-        bound = np.minimum(bound, history)
-    return np.maximum(bound.max(axis=0), (3.0 * window.norm) * sigma)
+        # Per step the tighter scan, where the history scan holds; else the own scan's.
+        both = np.minimum(totals[:, :count], totals[:, count:]).max(axis=1)
+        holds = evidence[:, scanned:].max(axis=1) <= history_limit * sigma
+        bound = np.where(holds, both, bound)
+    return np.maximum(bound, (3.0 * window.norm) * sigma)
 
 
 class JointStateBuffer:
@@ -858,11 +860,11 @@ class JointStateBuffer:
         side = self.config.min_side_samples
         # More of the past, where there is one, for the evidence of jerk steps.
         history = self.config.history_lookaheads
-        past, first, at = v_stamps.searchsorted(
-            (stamp - (1.0 + history) * lookahead - slack, stamp - lookahead - slack,
-             stamp)).tolist()
-        last, after = v_stamps.searchsorted((stamp + lookahead + slack, stamp),
-                                            side='right').tolist()
+        # One search: the count of stamps at or before x is that before the next float.
+        past, first, at, last, after = v_stamps.searchsorted(
+            (stamp - (1.0 + history) * lookahead - slack, stamp - lookahead - slack, stamp,
+             math.nextafter(stamp + lookahead + slack, math.inf),
+             math.nextafter(stamp, math.inf))).tolist()
         lo = min(first, at - side)
         hi = max(last, after + side)
         if lo < 0:
@@ -872,20 +874,24 @@ class JointStateBuffer:
         start = min(past, lo)
         window = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
         # One product gives the fit, its residual and the evidence of each jerk step (the
-        # residual along the step's shape).
-        result = window.operator @ velocities.values[start:hi]
-        residual = result[3:window.steps]
+        # residual along the step's shape); transposed, a contiguous row per joint, along
+        # which the reductions over the steps run.
+        result = (window.operator @ velocities.values[start:hi]).T.copy()
+        steps = window.steps
+        residual = result[:, 3:steps]
+        evidence = np.abs(result[:, steps:])
         # The spread of what the likeliest step leaves measures the noise; the stream's
         # noise is the floor.
-        likeliest = np.abs(result[window.steps:window.steps + window.count]).max(axis=0)
-        left = (residual * residual).sum(axis=0) - likeliest * likeliest
-        dof = len(residual) - 4
+        likeliest = evidence[:, :window.count].max(axis=1)
+        left = np.einsum('ij,ij->i', residual, residual) - likeliest * likeliest
+        dof = steps - 7
         spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0
         sigma = np.maximum(spread, self._noise)
-        bound = _step_bound(window, result, sigma, self.config.history_evidence)
+        bound = _step_bound(window, evidence, sigma, self.config.history_evidence)
         noise = window.norm * sigma
-        ddq = result[1]
-        return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=result[0],
+        fit = result[:, :2].T.copy()
+        ddq = fit[1]
+        return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=fit[0],
                               ddq=ddq, ddq_uncertainty=bound, ddq_noise=noise), None
 
 

@@ -3,12 +3,18 @@ Tests that the joint-state estimator's faster forms equal their definitions.
 
 The estimator computes some quantities in a cheaper form than their definition (a median
 without NaN checks, window keys as bytes, interpolation on Python floats and the sample
-itself at its stamp); here each is compared with the definition on random data and on
-random irregular streams, where the windows differ from stamp to stamp.
+itself at its stamp, the centred bound's scan over the jerk steps as a few array
+operations over every step and joint at once); here each is compared with the definition
+on random data and on random irregular streams, where the windows differ from stamp to
+stamp.
 """
+
+import math
 
 from collision_detector.joint_state import _median
 from collision_detector.joint_state import _pattern
+from collision_detector.joint_state import _shapes_at
+from collision_detector.joint_state import _step_times
 from collision_detector.joint_state import fit_weights
 from collision_detector.joint_state import JointStateBuffer
 from collision_detector.joint_state import JointStateConfig
@@ -103,3 +109,81 @@ def test_estimates_on_irregular_streams_are_their_definitions(seed):
                                        rtol=0.0, atol=1e-15)
         checked_centred += 1
     assert checked_causal > 250 and checked_centred > 200
+
+
+def _centred_bound_by_definition(stamps, dq, stamp, buffer):
+    """
+    Give the centred q̈ bound at ``stamp`` from its definition, joint by joint, step by step.
+
+    Every step time of the window, taken against the estimate's own quadratic and (where
+    the older samples show no step beyond ``history_evidence`` σ) against the quadratic
+    over the history too: |g S| + 3σ c each, the tighter scan per step, the largest over
+    the steps, at least 3σ‖w‖; σ the spread of the residual less the likeliest step,
+    floored by the stream's noise.
+    """
+    config, windows = buffer.config, buffer.windows
+    lookahead, slack = windows.lookahead, buffer.tolerance
+    side = config.min_side_samples
+    inside = np.flatnonzero(np.abs(stamps - stamp) <= lookahead + slack)
+    lo = min(inside[0], int(np.searchsorted(stamps, stamp)) - side)
+    hi = max(inside[-1] + 1, int(np.searchsorted(stamps, stamp, side='right')) + side)
+    past = int(np.searchsorted(stamps, stamp - (1.0 + config.history_lookaheads) * lookahead
+                               - slack))
+    start = min(past, lo)
+    older = lo - start
+    offsets = stamps[start:hi] - stamp
+    inner = offsets[older:]
+    weights = fit_weights(inner, 2)
+    slope = weights[1]
+    norm = np.linalg.norm(slope)
+    times = _step_times(inner)
+    own_shapes, own_gains = _shapes_at(inner, slope, times)
+    padded = np.concatenate((np.zeros(older), slope))
+    if older > 1:
+        history_shapes, history_gains = _shapes_at(offsets, padded, times)
+        older_shapes = _shapes_at(offsets, padded, offsets[1:older])[0]
+    bounds, noises = [], []
+    for j in range(dq.shape[1]):
+        v = dq[start:hi, j]
+        residual = v[older:] - np.vander(inner, 3, increasing=True) @ (weights @ v[older:])
+        own = [float(shape @ v[older:]) for shape in own_shapes]
+        left = float(residual @ residual) - max(abs(s) for s in own) ** 2
+        sigma = max(math.sqrt(max(left, 0.0) / (len(inner) - 4)), buffer._noise[j])
+        history_holds = older > 1 and all(
+            abs(float(shape @ v)) <= config.history_evidence * sigma for shape in older_shapes)
+        bound = 3.0 * sigma * norm
+        for k, (gain, evidence) in enumerate(zip(own_gains, own)):
+            step = abs(gain) * abs(evidence) + 3.0 * sigma * math.hypot(gain, norm)
+            if history_holds:
+                gain_h = history_gains[k]
+                c = np.linalg.norm(padded - gain_h * history_shapes[k])
+                step = min(step, abs(gain_h) * abs(float(history_shapes[k] @ v))
+                           + 3.0 * sigma * c)
+            bound = max(bound, step)
+        bounds.append(bound)
+        noises.append(norm * sigma)
+    return np.array(bounds), np.array(noises)
+
+
+@pytest.mark.parametrize('seed, rate', [(4, 500.0), (5, 250.0), (6, 1000.0)])
+def test_centred_bound_is_its_definition(seed, rate):
+    # Irregular stamps (every window a geometry of its own) and acceleration ramps (steps
+    # of the jerk, which the evidence must find): the bound of the vectorised scan against
+    # the per-joint, per-step loop of its definition.
+    stamps, q, dq = _irregular_stream(seed, count=400, rate=rate)
+    ramp = np.clip(np.sin(7.0 * stamps), -0.5, 0.5)[:, None] * np.array([[1.0, -2.0, 0.5]])
+    dq = dq + ramp
+    buffer = JointStateBuffer(NAMES, JointStateConfig(capacity=1024))
+    for k, t in enumerate(stamps):
+        assert buffer.add(float(t), NAMES, q[k], dq[k]) is None
+    checked = holds = 0
+    for k in range(60, len(stamps) - 20, 3):
+        state, reason = buffer.state_at(float(stamps[k]), centred=True)
+        if state is None:
+            continue
+        bound, noise = _centred_bound_by_definition(stamps, dq, float(stamps[k]), buffer)
+        np.testing.assert_allclose(state.ddq_uncertainty, bound, rtol=1e-12, atol=0.0)
+        np.testing.assert_allclose(state.ddq_noise, noise, rtol=1e-12, atol=0.0)
+        holds += bool(np.any(bound > 3.0 * noise * (1.0 + 1e-9)))
+        checked += 1
+    assert checked > 80 and holds > checked // 2
