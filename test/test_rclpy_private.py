@@ -87,3 +87,25 @@ def test_take_with_arrival_gives_the_middleware_s_receipt_time():
             assert published - 1e-3 <= arrival <= time.time()
         finally:
             node.destroy_node()
+
+
+def test_input_wait_returns_when_either_subscription_has_a_message():
+    with rh.ros_context(DOMAIN) as context:
+        node = Node('input_wait', context=context)
+        try:
+            first, first_out = _raw_loop(node, 'one')
+            second, second_out = _raw_loop(node, 'two')
+            waiting = rclpy_private.InputWait(node, (first, second))
+            started = time.monotonic()
+            assert not waiting.wait(0.05)  # nothing queued: the timeout
+            assert time.monotonic() - started >= 0.04
+            for out, subscription in ((second_out, second), (first_out, first)):
+                out.publish(rh.wrench_msg(2.0, [1.0] * 6))
+                assert waiting.wait(5.0)
+                # Waiting took nothing: the message is still queued for take().
+                data = rclpy_private.take(subscription)
+                assert deserialize_message(data, WrenchStamped).header.stamp.sec == 2
+            node.destroy_subscription(first)
+            assert not waiting.wait(0.01)  # a subscription gone: no wait, no crash
+        finally:
+            node.destroy_node()

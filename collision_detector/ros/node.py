@@ -51,7 +51,7 @@ from .guard import ErrorGuard
 from .marker import ContactMarker
 from .overload import Budget, Lag
 from .qos import COLLISION_OVERRIDES, COLLISION_QOS, EVENT_QOS, SENSOR_QOS
-from .rclpy_private import take, take_with_arrival
+from .rclpy_private import InputWait, take, take_with_arrival
 from .robot_description import wait_for_robot_description
 from .tare_service import TareService
 from .. import config
@@ -132,6 +132,7 @@ class CollisionDetectorNode(Node):
                                                     SENSOR_QOS, raw=True)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_state, SENSOR_QOS, raw=True)
+        self._input = InputWait(self, (self._wrench_sub, self._joint_sub))
         self._tare = TareService(self, self.pipeline, lambda: self._settings.tare_timeout)
         self.create_timer(self._settings.diagnostics_period, self._guarded_diagnostics)
 
@@ -188,7 +189,7 @@ class CollisionDetectorNode(Node):
             if held is not None:  # older than this one
                 self._guarded_joint_state(held[1])
             self._guarded_joint_state(msg)
-            self._drain()
+            self._serve()
         finally:
             self._flush()
 
@@ -198,7 +199,7 @@ class CollisionDetectorNode(Node):
             # Joint states that arrived meanwhile come first: the wrench is judged with them.
             self._joint_states_for(msg)
             self._guarded_wrench(msg)
-            self._drain()
+            self._serve()
         finally:
             self._flush()
 
@@ -221,7 +222,23 @@ class CollisionDetectorNode(Node):
             for data in compensated:
                 publish(data)
 
-    def _drain(self):
+    def _serve(self):
+        """
+        Handle the input queued and the input that comes, until the wake-up's budget ends.
+
+        Once the queues are empty the node waits for the next message itself
+        (:class:`~.rclpy_private.InputWait`) instead of returning to the executor, whose
+        wake-up costs several times the judgement of a sample: under a steady stream the
+        executor then turns once per budget, serving the timers and services that are
+        ready, instead of once per message.
+        """
+        while self._drain():
+            self._flush()
+            left = self._budget.remaining()
+            if left <= 0.0 or not self._input.wait(left):
+                return
+
+    def _drain(self) -> bool:
         """
         Handle the messages already queued, joint states first, within the wake-up's budget.
 
@@ -229,14 +246,14 @@ class CollisionDetectorNode(Node):
         burst of queued samples in one wake-up is what lets the node keep up at kHz rates.
         The budget bounds the burst: what is left is taken at the next wake-up, after the
         executor served the timers and services that are ready. The outputs go out every
-        :data:`FLUSH_EVERY` samples.
+        :data:`FLUSH_EVERY` samples. Returns whether the queues were emptied.
         """
         judged = 0
         while self._budget.left():
             taken = take_with_arrival(self._wrench_sub)
             if taken is None:
                 self._drain_joint_states()
-                return
+                return self._budget.left()
             self._joint_states_for(taken[0])
             waited = self._waited(taken[1])
             if waited > self._lag.stale_after:
@@ -247,6 +264,7 @@ class CollisionDetectorNode(Node):
             if judged % FLUSH_EVERY == 0:
                 self._flush()
         self._budget.exhausted()
+        return False
 
     def _drain_joint_states(self, until: float = math.inf):
         """

@@ -4,8 +4,9 @@ The node's work per wake-up, bounded, and how far it runs behind its input.
 The node takes queued samples itself, many per executor wake-up (the executor costs more
 per wake-up than the core per sample). Taking "until the queue is empty" is unbounded when
 the input outpaces the node: the timers, the parameter services and ``~/tare`` would then
-never be served. :class:`Budget` bounds a wake-up's work in time; what is still queued is
-taken at the next wake-up, after the executor has served everything else that is ready.
+never be served. :class:`Budget` bounds a wake-up in time (the work, and the waits for
+more input the node makes itself once the queues are empty); what is still queued is taken
+at the next wake-up, after the executor has served everything else that is ready.
 
 :class:`Lag` measures how far behind the node is: from a message's arrival (the time the
 middleware received it, on the system clock) to its judgement. That is the node's own
@@ -26,9 +27,10 @@ class Budget:
     Parameters
     ----------
     seconds : float
-        s of work per wake-up: at 1 kHz input, 10 ms is ten samples' worth of input but
-        about a hundred samples' worth of work, so the node keeps up with margin, and a
-        service request waits at most this long behind the input.
+        s per wake-up, working or waiting for input: at 1 kHz input, 10 ms is ten samples'
+        worth of input but about a hundred samples' worth of work, so the node keeps up
+        with margin, and a service request or a timer waits at most this long behind the
+        input.
     clock : callable
         Returns monotonic seconds.
 
@@ -47,6 +49,10 @@ class Budget:
     def left(self) -> bool:
         """Whether there is time for another message in this wake-up."""
         return self._clock() < self._until
+
+    def remaining(self) -> float:
+        """Return the time left in this wake-up, s (negative once it is over)."""
+        return self._until - self._clock()
 
     def exhausted(self):
         """Note that the wake-up ended on the budget, input left queued."""
