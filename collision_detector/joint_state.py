@@ -506,11 +506,14 @@ def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
         # for a step at the stamp, and the error it allows less noisy. It holds while no
         # other step lies among the older samples: their own steps' evidence says so.
         padded = np.concatenate((np.zeros(older), slope))
-        history, history_gains = _shapes_at(offsets, padded, times)
+        # The scanned steps and the older samples' own steps, in one evaluation.
+        both, both_gains = _shapes_at(offsets, padded,
+                                      np.concatenate((times, offsets[1:older])))
+        history, history_gains = both[:len(times)], both_gains[:len(times)]
         noise.append(np.linalg.norm(padded[None, :] - history_gains[:, None] * history,
                                     axis=1))
         scanned.append(np.abs(history_gains))
-        blocks += [history, _shapes_at(offsets, padded, offsets[1:older])[0]]
+        blocks += [both]
     return _CentredWindow(operator=np.concatenate(blocks), steps=3 + len(inner),
                           count=len(times), norm=norm, gains=np.concatenate(scanned),
                           noise=np.concatenate(noise))

@@ -120,9 +120,37 @@ _LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]] = 1.0
 _LEVI_CIVITA[[0, 1, 2], [2, 0, 1], [1, 2, 0]] = -1.0
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    Give a × b of two 3-vectors, or row by row of (k, 3) arrays (one 3-vector broadcast).
+
+    :func:`numpy.cross`'s arithmetic (the same products and differences, so the same
+    bits) without its axis handling, which costs some 20 times the arithmetic on one
+    3-vector.
+    """
+    if a.ndim == 1 and b.ndim == 1:
+        a0, a1, a2 = a.tolist()
+        b0, b1, b2 = b.tolist()
+        return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
+def _norms(vectors: np.ndarray) -> np.ndarray:
+    """
+    Give the lengths of (k, 3) rows.
+
+    :func:`numpy.linalg.norm` along the rows, summed in its order (so the same bits),
+    column by column: a reduction along rows of three costs several times as much.
+    """
+    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
+    return np.sqrt((x * x + y * y) + z * z)
+
+
 def line_of_action(force: np.ndarray, moment: np.ndarray) -> np.ndarray:
     """Point of the line of action nearest the origin: (F × M) / |F|², m."""
-    return np.cross(force, moment) / float(force @ force)
+    return _cross(force, moment) / float(force @ force)
 
 
 def _segments(polylines: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -240,10 +268,14 @@ def _to_sensor(sensor_M_link: np.ndarray, point: np.ndarray) -> np.ndarray:
     return sensor_M_link[:3, :3] @ point + sensor_M_link[:3, 3]
 
 
-def nearest_link(skeletons: Sequence[np.ndarray], sensor_M_links: np.ndarray,
+def nearest_link(stacked: np.ndarray, sensor_M_links: np.ndarray,
                  point: np.ndarray) -> Tuple[int, float]:
-    """Link whose skeleton lies nearest a sensor-frame point, and the distance, m."""
-    stacked = _stack(skeletons)
+    """
+    Link whose skeleton lies nearest a sensor-frame point, and the distance, m.
+
+    ``stacked`` holds the skeletons in their links' frames as :func:`_stack` stacks them
+    (links, k, 3).
+    """
     placed = np.einsum('kij,ksj->ksi', sensor_M_links[:, :3, :3], stacked) \
         + sensor_M_links[:, None, :3, 3]
     _, distances = nearest_on_polylines(placed, np.broadcast_to(point, (len(stacked), 3)))
@@ -436,6 +468,7 @@ class ProjectionLocalizer:
 
     def __init__(self, skeletons: Sequence[np.ndarray], config: LocalizationConfig):
         self.skeletons = tuple(np.asarray(s, dtype=float) for s in skeletons)
+        self._skeletons = _stack(self.skeletons)
         self.config = config
         self.reset()
 
@@ -461,18 +494,18 @@ class ProjectionLocalizer:
         wrenches = self._wrenches[:self._count]
         latest = wrenches[-1]
         forces = wrenches[:, :3]
-        norms = np.linalg.norm(forces, axis=1)
+        norms = _norms(forces)
         if norms[-1] < 1e-9:
             return None
         unit = forces / np.maximum(norms, 1e-12)[:, None]
-        sines = np.linalg.norm(np.cross(unit, unit[-1]), axis=1)
+        sines = _norms(_cross(unit, unit[-1]))
         # Weak frames (the rise of a push) have directions made of noise: leave them out.
         sines[norms < 0.5 * norms[-1]] = 0.0
         first = int(np.argmax(sines))
         if sines[first] < 1e-9:
             return None
         point, zeta = seed_projection(wrenches[first], latest)
-        link, distance = nearest_link(self.skeletons, self._poses, point)
+        link, distance = nearest_link(self._skeletons, self._poses, point)
         pose = self._poses[link]
         conditioning, well_conditioned = self._judge(wrenches[first], latest, zeta)
         return ContactEstimate(point=point, link_point=pose[:3, :3].T @ (point - pose[:3, 3]),
@@ -542,8 +575,9 @@ def seed_projection(wrench_1: np.ndarray, wrench_2: np.ndarray) -> Tuple[np.ndar
 
     def zeta(point):
         # ζ = P × F - M for each frame (the seed's ζ_Mx, ζ_My, ζ_Mz).
-        return math.sqrt(sum(float(np.sum((np.cross(point, f) - m) ** 2))
+        return math.sqrt(sum(float(np.sum((_cross(point, f) - m) ** 2))
                              for f, m in ((f1, m1), (f2, m2))) / 2.0)
 
-    best = min(candidates, key=zeta)
-    return best, zeta(best)
+    zetas = [zeta(point) for point in candidates]
+    best = zetas.index(min(zetas))  # the first of equal ones, as min(key=) picks
+    return candidates[best], zetas[best]

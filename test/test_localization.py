@@ -8,6 +8,8 @@ lines, back-projection, midpoint, error factor ζ) transcribed here from the pap
 
 import math
 
+from collision_detector.localization import _cross
+from collision_detector.localization import _norms
 from collision_detector.localization import LeastSquaresLocalizer
 from collision_detector.localization import line_of_action
 from collision_detector.localization import lines_nearest_polylines
@@ -494,3 +496,26 @@ def test_steady_push_with_link_radii_lands_on_the_surface(paper_params, tangenti
     # Without radii the point is the line's nearest to the skeleton, inside the link.
     assert np.linalg.norm(bare.point - point) > 0.5 * radius * math.sqrt(
         1.0 - (tangential / math.hypot(1.0, tangential)) ** 2) - 1e-6
+
+
+def test_cross_products_and_lengths_are_numpys_to_the_bit():
+    # The localizer's cheaper forms of numpy.cross and numpy.linalg.norm along rows: the
+    # same products and sums in the same order, so the same bits (the estimates they feed
+    # are compared with an older tree's bit for bit), on vectors of every scale.
+    rng = np.random.default_rng(7)
+    for count in (1, 2, 3, 8, 100, 1000):
+        a = rng.standard_normal((count, 3)) * 10.0 ** rng.uniform(-9, 4, (count, 3))
+        b = rng.standard_normal((count, 3)) * 10.0 ** rng.uniform(-9, 4, (count, 3))
+        np.testing.assert_array_equal(_cross(a, b), np.cross(a, b))
+        np.testing.assert_array_equal(_cross(a, b[-1]), np.cross(a, b[-1]))
+        np.testing.assert_array_equal(_cross(a[0], b[0]), np.cross(a[0], b[0]))
+        np.testing.assert_array_equal(_norms(a), np.linalg.norm(a, axis=1))
+    # And what they are: a × b is perpendicular to both, of length |a| |b| sin θ.
+    a, b = rng.standard_normal((2, 50, 3))
+    c = _cross(a, b)
+    np.testing.assert_allclose(np.einsum('ki,ki->k', c, a), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.einsum('ki,ki->k', c, b), 0.0, atol=1e-12)
+    cosines = np.einsum('ki,ki->k', a, b) / (_norms(a) * _norms(b))
+    np.testing.assert_allclose(_norms(c), _norms(a) * _norms(b) * np.sqrt(1.0 - cosines ** 2),
+                               rtol=1e-9)
+    np.testing.assert_allclose(_norms(a), np.sqrt(np.sum(a * a, axis=1)), rtol=1e-15)
