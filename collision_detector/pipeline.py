@@ -5,8 +5,9 @@ The flow of a sample at stamp t:
 
 1. *Immediate stage.* Joint state at t from the causal window; predicted load;
    compensated = measured - predicted - bias; compared with thresholds widened by what the
-   q̈ uncertainty can put on each axis (|B| u, B the load's sensitivity to q̈). A real push
-   crosses them at once.
+   q̈ uncertainty can put on each axis (|B| u, B the load's sensitivity to q̈), and, where
+   it lies inside them but beyond the nominal ones, with the set of wrenches that q̈ error
+   can make (:func:`~.detection.set_excess`). A real push crosses them at once.
 2. *Settled stage.* Samples wait in a short queue until joint states reach ``lookahead``
    past their stamp; then q̈ comes from a window centred on the stamp, precise even where q̈
    changes, and the sample is compared with the nominal thresholds. A small contact is thus
@@ -313,7 +314,10 @@ class Pipeline:
         compensated = wrench - predicted - self.bias
         thresholds = self._thresholds + widening
         release_ratio = config.detection.release_ratio
-        excess, calm = judge(compensated, thresholds, self._thresholds, release_ratio)
+        nominal = self._thresholds
+        excess, calm = judge(compensated, thresholds, nominal, release_ratio,
+                             lambda: self.predictor.error_set(stamp, nominal),
+                             config.detection.set_margin)
 
         was_active = self.detector.active
         self.settled.add(stamp, wrench)

@@ -36,6 +36,7 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from .detection import ErrorModel, ErrorSet
 from .joint_state import JointStateBuffer, JointStateConfig, KinematicState
 from .model.description import RigidBody
 from .model.dynamics import RobotDynamics
@@ -79,6 +80,11 @@ class Prediction:
     twin : Prediction or None
         The immediate prediction at the same joint state (settled predictions only): the
         same q, so the same poses, evaluated once for both.
+    acceleration : numpy.ndarray or None
+        (6, n) B signed, N and N m per rad/s^2 (immediate predictions only).
+    error_model : tuple or None
+        (δ (6,), :class:`~.detection.ErrorModel`) for :meth:`LoadPredictor.error_set`,
+        computed when first asked for at these thresholds (immediate predictions only).
 
     """
 
@@ -93,6 +99,8 @@ class Prediction:
     growth: Optional[np.ndarray] = None
     drift: Optional[tuple] = None
     twin: Optional['Prediction'] = None
+    acceleration: Optional[np.ndarray] = None
+    error_model: Optional[tuple] = None
 
 
 # Velocity drift (rad/s) from which the drift of q̇ and q is bounded too, and the position
@@ -213,8 +221,9 @@ class LoadPredictor:
             prediction.path = prediction.drift = None
         if self._immediate:
             newest = self._immediate[-1]
-            newest.sensitivity = np.abs(self.dynamics.acceleration_map(newest.state.q))
-            newest.growth = None
+            newest.acceleration = self.dynamics.acceleration_map(newest.state.q)
+            newest.sensitivity = np.abs(newest.acceleration)
+            newest.growth = newest.error_model = None
         if np.isfinite(stamp) and change.any():
             self._payload_changes.append((stamp, change))
 
@@ -266,7 +275,7 @@ class LoadPredictor:
         sensitivity = np.abs(accel)
         self._immediate.append(Prediction(
             stamp=stamp, load=bias + accel @ state.ddq, widening=_widening(sensitivity, state),
-            state=state, sensitivity=sensitivity))
+            state=state, sensitivity=sensitivity, acceleration=accel))
         self._settle_up_to(stamp - joints.lookahead + joints.tolerance)
         return problem
 
@@ -329,6 +338,43 @@ class LoadPredictor:
         while k > 1 and immediate[k - 1].stamp > stamp:
             k -= 1
         return self._between(immediate[k - 1], immediate[k], stamp)
+
+    def error_set(self, stamp: float, nominal: np.ndarray) -> Optional[ErrorSet]:
+        """
+        Return the q̈-error set of :meth:`immediate`'s widening at a wrench stamp, if any.
+
+        Past the newest joint state (the usual case) it is the newest prediction's, with
+        the motion's bound per joint grown by J a at age a (the held path's |B| J a) and,
+        once it matters, the drift of q̇ and q (:meth:`_drift`) per axis. A wrench between
+        two joint states (one that lags) gets none: its load mixes two predictions' q̈
+        errors, whose set is not one prediction's, and the per-axis test alone judges it.
+
+        Parameters
+        ----------
+        stamp : float
+            s, a stamp :meth:`immediate` judged.
+        nominal : numpy.ndarray
+            (6,) nominal thresholds δ, N and N m.
+
+        """
+        newest = self._immediate[-1]
+        age = stamp - newest.stamp
+        if age < 0.0:
+            return None
+        model = newest.error_model
+        if model is None or model[0] is not nominal:
+            state = newest.state
+            if state.ddq_noise is None:
+                motion, noise = state.ddq_uncertainty, np.zeros(self.dynamics.n)
+            else:
+                noise = state.ddq_noise
+                motion = state.ddq_uncertainty - 3.0 * noise
+            model = newest.error_model = (
+                nominal, ErrorModel(newest.acceleration, nominal, motion, noise))
+        jerk = self.config.max_jerk
+        return ErrorSet(model[1], held=jerk * age,
+                        other=(self._drift(newest, age)
+                               if 0.5 * jerk * age * age > _DRIFT_FLOOR else None))
 
     def _held_load(self, prediction: Prediction, age: float
                    ) -> Tuple[np.ndarray, np.ndarray]:
