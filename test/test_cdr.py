@@ -16,6 +16,7 @@ import time
 from builtin_interfaces.msg import Time
 from collision_detector.ros import cdr
 from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PointStamped
 from geometry_msgs.msg import WrenchStamped
 from hypothesis import given
 from hypothesis import settings
@@ -333,3 +334,31 @@ def test_node_treats_malformed_messages_as_invalid_input(make_cell):
         abs=1e-9)
     status, values = cell.diagnostic_after(len(cell.diagnostics))
     assert 'malformed joint state' in values['last joint_states problem']
+
+
+@PROPERTY
+@given(stamp=stamps, frame_id=frame_ids, point=st.tuples(*[floats] * 3))
+def test_point_stamped_serialization(stamp, frame_id, point):
+    sec, nanosec = stamp
+    reference = Writer('<')
+    reference.header(sec, nanosec, frame_id)
+    reference.put('3d', *point)
+    ours = cdr.serialize_point_stamped(sec, nanosec, frame_id, point)
+    assert ours == bytes(reference.data), 'not the plain CDR layout, padding zero'
+    msg = PointStamped()
+    msg.header.stamp = Time(sec=sec, nanosec=nanosec)
+    msg.header.frame_id = frame_id
+    msg.point.x, msg.point.y, msg.point.z = point
+    assert len(ours) == len(serialize_message(msg))
+    assert same_but_padding(serialize_message(msg), reference)
+    back = deserialize_message(ours, PointStamped)
+    assert (back.header.stamp.sec, back.header.stamp.nanosec, back.header.frame_id) == \
+        (sec, nanosec, frame_id)
+    assert same_floats((back.point.x, back.point.y, back.point.z), point)
+
+
+def test_point_stamped_serialization_refuses_what_it_cannot_write():
+    for args in ((1, 0, 'a\x00b', [0.0] * 3), (2 ** 31, 0, 'a', [0.0] * 3),
+                 (1, 0, 'a', [0.0] * 6)):
+        with pytest.raises(ValueError):
+            cdr.serialize_point_stamped(*args)

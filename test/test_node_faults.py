@@ -25,6 +25,7 @@ import subprocess
 import sys
 import time
 
+from collision_detector.ros.overload import Lag
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
@@ -519,6 +520,39 @@ def test_saturation_flag_edge_log_count_and_marker_agree(make_cell):
     status, values = cell.diagnostic_after(len(cell.diagnostics))
     assert values['collision count'] == '1'
     assert any(marker.action == marker.DELETE for marker in cell.markers)
+
+
+def _feed(lag, rate, count, start, waited):
+    """Take ``count`` samples arrived at ``rate`` (Hz) from ``start`` (s), each ``waited`` s."""
+    return [lag.sample(start + k / rate, start + k / rate + waited) for k in range(count)]
+
+
+def test_a_sample_is_stale_once_it_waited_half_the_input_queue_s_span():
+    # A 1000-deep queue at 5 kHz spans 200 ms: samples that waited over 100 ms are flagged
+    # unsafe unjudged, so the node catches up before the queue overflows and loses samples
+    # without a flag.
+    lag = Lag(late_after=0.05, stale_after=0.5, queue_depth=1000)
+    _feed(lag, 5000.0, 500, 10.0, 0.001)  # keeping up: the rate is learnt
+    assert lag.period == pytest.approx(2e-4) and lag.stale_limit == pytest.approx(0.1)
+    assert lag.late == lag.stale == 0
+    # Behind: the queue lost samples between those taken (one in five kept); the rate
+    # learnt while keeping up stands, and 80 ms is late but not stale.
+    _feed(lag, 1000.0, 50, 20.0, 0.08)
+    assert lag.stale_limit == pytest.approx(0.1) and (lag.late, lag.stale) == (50, 0)
+    _feed(lag, 1000.0, 10, 30.0, 0.15)
+    assert (lag.late, lag.stale) == (60, 10)
+    # A pause of the stream is no gap between samples.
+    _feed(lag, 5000.0, 1, 90.0, 0.001)
+    assert lag.period == pytest.approx(2e-4)
+
+
+def test_at_1_khz_and_without_a_queue_depth_stale_means_half_a_second():
+    for depth, rate in ((1000, 1000.0), (None, 5000.0)):
+        lag = Lag(late_after=0.05, stale_after=0.5, queue_depth=depth)
+        _feed(lag, rate, 500, 10.0, 0.001)
+        assert lag.stale_limit == 0.5
+        _feed(lag, rate, 10, 20.0, 0.3)
+        assert (lag.late, lag.stale) == (10, 0)
 
 
 def _stale(loads):

@@ -4,8 +4,8 @@ Serialized (CDR) ROS 2 messages without rclpy's Python message objects.
 rclpy turns every message taken or published into a Python object field by field, and at kHz
 rates that costs more than the detector itself. The node therefore takes its inputs and
 publishes its per-sample outputs serialized, and this module reads and writes those bytes:
-``geometry_msgs/WrenchStamped`` and ``sensor_msgs/JointState`` in, ``std_msgs/Bool`` and
-``geometry_msgs/WrenchStamped`` out.
+``geometry_msgs/WrenchStamped`` and ``sensor_msgs/JointState`` in, ``std_msgs/Bool``,
+``geometry_msgs/WrenchStamped`` and ``geometry_msgs/PointStamped`` out.
 
 The format is XCDR1 (plain CDR) as rmw_fastrtps writes it: a 4-byte encapsulation header
 (``00 01``: little endian, ``00 00``: big endian, then two option bytes), then the fields,
@@ -218,13 +218,23 @@ def _names(data: bytes, offset: int, order: str) -> Tuple[Tuple[str, ...], int]:
 
 
 @lru_cache(maxsize=16)
-def _wrench_writer(frame_id: str) -> Tuple[struct.Struct, bytes]:
+def _stamped_writer(frame_id: str, count: int) -> Tuple[struct.Struct, bytes]:
+    """Writer of a Header followed by ``count`` float64 (WrenchStamped 6, PointStamped 3)."""
     if '\x00' in frame_id:
         raise ValueError('frame_id contains a NUL character')
     encoded = frame_id.encode('utf-8')
     length = len(encoded) + 1  # the NUL
     padding = -(12 + length) % 8
-    return struct.Struct(f'<4siII{length}s{padding}x6d'), encoded
+    return struct.Struct(f'<4siII{length}s{padding}x{count}d'), encoded
+
+
+def _serialize_stamped(what: str, count: int, sec: int, nanosec: int, frame_id: str,
+                       values: Sequence[float]) -> bytes:
+    writer, encoded = _stamped_writer(frame_id, count)
+    try:
+        return writer.pack(_LE_HEADER, sec, nanosec, len(encoded) + 1, encoded, *values)
+    except struct.error as error:
+        raise ValueError(f'cannot serialize the {what}: {error}') from None
 
 
 def serialize_bool(value: bool) -> bytes:
@@ -246,8 +256,18 @@ def serialize_wrench_stamped(sec: int, nanosec: int, frame_id: str,
         A stamp out of range, a wrench not of 6 floats, or a frame_id with a NUL.
 
     """
-    writer, encoded = _wrench_writer(frame_id)
-    try:
-        return writer.pack(_LE_HEADER, sec, nanosec, len(encoded) + 1, encoded, *wrench)
-    except struct.error as error:
-        raise ValueError(f'cannot serialize the WrenchStamped: {error}') from None
+    return _serialize_stamped('WrenchStamped', 6, sec, nanosec, frame_id, wrench)
+
+
+def serialize_point_stamped(sec: int, nanosec: int, frame_id: str,
+                            point: Sequence[float]) -> bytes:
+    """
+    Serialize a geometry_msgs/PointStamped (little endian), as :func:`serialize_wrench_stamped`.
+
+    Raises
+    ------
+    ValueError
+        A stamp out of range, a point not of 3 floats, or a frame_id with a NUL.
+
+    """
+    return _serialize_stamped('PointStamped', 3, sec, nanosec, frame_id, point)

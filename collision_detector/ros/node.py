@@ -16,9 +16,10 @@ a flood of input never starves the services and timers, and ``~/collision`` offe
 deadline and a liveliness lease (:mod:`.qos`) so that a silent node is detectable.
 
 The per-sample traffic skips rclpy's Python message objects: both inputs are taken serialized
-and parsed by :mod:`.cdr`, and ``~/collision`` and ``~/compensated_wrench`` are published as
-bytes serialized there (the rare outputs, contact point, marker and diagnostics, are
-ordinary messages).
+and parsed by :mod:`.cdr`, and ``~/collision``, ``~/compensated_wrench`` and
+``~/contact_point`` (one per sample while a collision is active) are published as bytes
+serialized there, those of a wake-up's samples in a row (the rare outputs, marker and
+diagnostics, are ordinary messages).
 """
 
 from collections import deque
@@ -68,6 +69,10 @@ LOG_THROTTLE = 5.0
 # reader is awake for the whole burst instead of woken for each), and ten samples' work
 # (under a millisecond) is what the first flag of a burst waits at most for it.
 FLUSH_EVERY = 10
+# s; the longest a wake-up waits for input itself once the queues are empty (within its
+# budget): the executor's own wake-up, 200-400 µs, is then paid about once per this time
+# under a steady stream instead of once per message.
+LINGER = 0.01
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
 
@@ -110,11 +115,13 @@ class CollisionDetectorNode(Node):
         self.pipeline = Pipeline(RobotDynamics(description), self._config)
         self._guard = ErrorGuard(self.get_logger())
         self._budget = Budget()
-        self._lag = Lag()
+        self._lag = Lag(queue_depth=SENSOR_QOS.depth)
         self._published = False  # the current wrench sample's flag is out (or queued)
-        # Serialized outputs judged but not yet published (see _flush): flags, compensated.
+        # Serialized outputs judged but not yet published (see _flush): flags, compensated
+        # wrenches, contact points.
         self._flags: list = []
         self._compensated: list = []
+        self._points: list = []
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -136,7 +143,6 @@ class CollisionDetectorNode(Node):
         self._tare = TareService(self, self.pipeline, lambda: self._settings.tare_timeout)
         self.create_timer(self._settings.diagnostics_period, self._guarded_diagnostics)
 
-        self._point_msg = PointStamped()  # reused: publish serializes at once
         # Header of each judged sample until its settled compensated wrench is published.
         self._headers: deque = deque(maxlen=2 * self._config.max_pending)
         self._marker = ContactMarker()
@@ -210,17 +216,14 @@ class CollisionDetectorNode(Node):
         Each topic's messages go out in a row: the middleware's cost per message is then
         that of a burst, not of a message alone.
         """
-        flags, compensated = self._flags, self._compensated
-        if flags:
-            self._flags = []
-            publish = self._collision_pub.publish
-            for data in flags:
-                publish(data)
-        if compensated:
-            self._compensated = []
-            publish = self._compensated_pub.publish
-            for data in compensated:
-                publish(data)
+        for queued, publisher in ((self._flags, self._collision_pub),
+                                  (self._compensated, self._compensated_pub),
+                                  (self._points, self._point_pub)):
+            if queued:
+                publish = publisher.publish
+                for data in queued:
+                    publish(data)
+                queued.clear()
 
     def _serve(self):
         """
@@ -234,7 +237,7 @@ class CollisionDetectorNode(Node):
         """
         while self._drain():
             self._flush()
-            left = self._budget.remaining()
+            left = min(self._budget.remaining(), LINGER)
             if left <= 0.0 or not self._input.wait(left):
                 return
 
@@ -256,7 +259,7 @@ class CollisionDetectorNode(Node):
                 return self._budget.left()
             self._joint_states_for(taken[0])
             waited = self._waited(taken[1])
-            if waited > self._lag.stale_after:
+            if waited > self._lag.stale_limit:
                 self._stale_wrench(taken[0], waited)
             else:
                 self._guarded_wrench(taken[0])
@@ -388,7 +391,7 @@ class CollisionDetectorNode(Node):
         """Return how long (s) a sample that arrived at ``arrival`` (s) waited; log if late."""
         lag = self._lag.sample(arrival, time.time())
         if lag > self._lag.late_after:
-            stale = lag > self._lag.stale_after
+            stale = lag > self._lag.stale_limit
             self._warn('lag', f'falling behind the input: a wrench sample waited '
                               f'{lag * 1e3:.0f} ms for its judgement'
                        + (' (stale: flagged unsafe unjudged)' if stale else ''))
@@ -446,11 +449,8 @@ class CollisionDetectorNode(Node):
 
     def _publish_contact(self, contact, stamp: float, sec: int, nanosec: int, frame: str):
         self._diagnostics.contact(contact)
-        point = self._point_msg
-        point.header.stamp.sec, point.header.stamp.nanosec = sec, nanosec
-        point.header.frame_id = frame
-        point.point.x, point.point.y, point.point.z = contact.point.tolist()
-        self._point_pub.publish(point)
+        self._points.append(cdr.serialize_point_stamped(sec, nanosec, frame,
+                                                        contact.point.tolist()))
         marker = self._marker.update(contact, stamp, sec, nanosec, frame)
         if marker is not None:
             self._marker_pub.publish(marker)

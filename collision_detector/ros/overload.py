@@ -17,7 +17,7 @@ samples (whose verdict would come too late to stop anything).
 """
 
 import time
-from typing import Callable
+from typing import Callable, Optional
 
 
 class Budget:
@@ -71,33 +71,67 @@ class Lag:
         stop's reaction budget).
     stale_after : float
         s; a sample that waited this long is not judged but flagged unsafe (half a second:
-        a verdict that late is no use to a stop, and half the input queue at 1 kHz, so a
-        node slower than its input catches up before the queue overflows).
+        a verdict that late is no use to a stop).
+    queue_depth : int or None
+        Samples the input queue holds. A sample is stale also once it waited half the
+        time the queue spans at the input's rate (:attr:`stale_limit`): a node slower than
+        its input then catches up before the queue overflows, at any rate (at 1 kHz and
+        a 1000-deep queue, half a second; at 5 kHz, 100 ms). Without it samples would be
+        lost in the queue, unflagged, once the backlog reaches the queue's span (200 ms at
+        5 kHz), and the node would judge samples that old for as long as it stays behind.
+        None: ``stale_after`` alone.
+
+    Attributes
+    ----------
+    period : float
+        s, the mean time between two arrivals while the node keeps up (an exponential
+        average over about :data:`PERIOD_SAMPLES` of them; 0 before the second).
+    stale_limit : float
+        s, the wait beyond which a sample is stale now: ``stale_after``, or half the
+        queue's span at ``period`` when that is shorter.
 
     """
 
-    def __init__(self, late_after: float = 0.05, stale_after: float = 0.5):
+    PERIOD_SAMPLES = 100
+
+    def __init__(self, late_after: float = 0.05, stale_after: float = 0.5,
+                 queue_depth: Optional[int] = None):
         self.late_after = late_after
         self.stale_after = stale_after
+        self.queue_depth = queue_depth
+        self.stale_limit = stale_after
+        self.period = 0.0
+        self._arrival = None  # s, of the previous sample
         self.late = 0  # samples judged late since the start
         self.stale = 0  # samples flagged unsafe unjudged since the start
         self.worst = 0.0  # s, the largest lag since the last :meth:`take_worst`
 
     def sample(self, arrival: float, now: float) -> float:
         """
-        Take one judged sample: its arrival and the time now (s, system clock).
+        Take one sample taken from the queue: its arrival and the time now (s, system clock).
 
         Returns
         -------
         float
-            s, how long it waited.
+            s, how long it waited; it is stale when that exceeds :attr:`stale_limit`.
 
         """
         lag = now - arrival
+        previous, self._arrival = self._arrival, arrival
+        if previous is not None and self.queue_depth and lag <= self.late_after:
+            # While the node keeps up the samples taken are consecutive: their gaps are the
+            # input's (behind, the queue may have lost some between two of them).
+            gap = arrival - previous
+            if 0.0 <= gap < self.stale_after:  # not across a pause of the stream
+                self.period = (self.period + (gap - self.period) / self.PERIOD_SAMPLES
+                               if self.period else gap)
+                if self.period > 0.0:
+                    self.stale_limit = min(self.stale_after,
+                                           0.5 * self.queue_depth * self.period)
         if lag > self.late_after:
             self.late += 1
-            if lag > self.stale_after:
-                self.stale += 1
+        if lag > self.stale_limit:
+            self.stale += 1
         if lag > self.worst:
             self.worst = lag
         return lag
