@@ -546,6 +546,21 @@ def test_a_sample_is_stale_once_it_waited_half_the_input_queue_s_span():
     assert lag.period == pytest.approx(2e-4)
 
 
+def test_the_input_rate_is_a_mean_over_bursts_and_the_stale_limit_never_below_late():
+    lag = Lag(late_after=0.05, stale_after=0.5, queue_depth=1000)
+    # The middleware delivers 5 kHz in bursts of ten every 2 ms.
+    for k in range(30):
+        for _ in range(10):
+            lag.sample(10.0 + 0.002 * k, 10.0 + 0.002 * k + 0.001)
+        if k < 9:  # fewer than a hundred gaps known: half a second still
+            assert lag.stale_limit == 0.5
+    assert lag.period == pytest.approx(2e-4, rel=0.1)
+    assert lag.stale_limit == pytest.approx(0.1, rel=0.1)
+    fast = Lag(late_after=0.05, stale_after=0.5, queue_depth=1000)
+    _feed(fast, 50000.0, 500, 10.0, 0.001)  # the queue spans 20 ms
+    assert fast.stale_limit == 0.05
+
+
 def test_at_1_khz_and_without_a_queue_depth_stale_means_half_a_second():
     for depth, rate in ((1000, 1000.0), (None, 5000.0)):
         lag = Lag(late_after=0.05, stale_after=0.5, queue_depth=depth)

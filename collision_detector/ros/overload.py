@@ -84,11 +84,12 @@ class Lag:
     Attributes
     ----------
     period : float
-        s, the mean time between two arrivals while the node keeps up (an exponential
-        average over about :data:`PERIOD_SAMPLES` of them; 0 before the second).
+        s, the mean time between two arrivals while the node keeps up (the mean of the
+        first :data:`PERIOD_SAMPLES`, then an exponential average over about as many).
     stale_limit : float
         s, the wait beyond which a sample is stale now: ``stale_after``, or half the
-        queue's span at ``period`` when that is shorter.
+        queue's span at ``period`` once that many gaps are known and it is shorter, but
+        never less than ``late_after``.
 
     """
 
@@ -102,6 +103,7 @@ class Lag:
         self.stale_limit = stale_after
         self.period = 0.0
         self._arrival = None  # s, of the previous sample
+        self._gaps = 0  # gaps between arrivals averaged into the period
         self.late = 0  # samples judged late since the start
         self.stale = 0  # samples flagged unsafe unjudged since the start
         self.worst = 0.0  # s, the largest lag since the last :meth:`take_worst`
@@ -120,14 +122,15 @@ class Lag:
         previous, self._arrival = self._arrival, arrival
         if previous is not None and self.queue_depth and lag <= self.late_after:
             # While the node keeps up the samples taken are consecutive: their gaps are the
-            # input's (behind, the queue may have lost some between two of them).
+            # input's (behind, the queue may have lost some between two of them). The
+            # middleware delivers in bursts: only a mean over many gaps is the period.
             gap = arrival - previous
             if 0.0 <= gap < self.stale_after:  # not across a pause of the stream
-                self.period = (self.period + (gap - self.period) / self.PERIOD_SAMPLES
-                               if self.period else gap)
-                if self.period > 0.0:
-                    self.stale_limit = min(self.stale_after,
-                                           0.5 * self.queue_depth * self.period)
+                self._gaps += 1
+                self.period += (gap - self.period) / min(self._gaps, self.PERIOD_SAMPLES)
+                if self._gaps >= self.PERIOD_SAMPLES:
+                    self.stale_limit = min(self.stale_after, max(
+                        self.late_after, 0.5 * self.queue_depth * self.period))
         if lag > self.late_after:
             self.late += 1
         if lag > self.stale_limit:
