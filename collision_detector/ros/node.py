@@ -211,10 +211,10 @@ class CollisionDetectorNode(Node):
 
     def _flush(self):
         """
-        Publish the flags and compensated wrenches judged since the last flush, in order.
+        Publish the flags, compensated wrenches and contact points queued since the last flush.
 
-        Each topic's messages go out in a row: the middleware's cost per message is then
-        that of a burst, not of a message alone.
+        Each topic's messages go out in a row, in order: the middleware's cost per message
+        is then that of a burst, not of a message alone.
         """
         for queued, publisher in ((self._flags, self._collision_pub),
                                   (self._compensated, self._compensated_pub),
@@ -232,8 +232,8 @@ class CollisionDetectorNode(Node):
         Once the queues are empty the node waits for the next message itself
         (:class:`~.rclpy_private.InputWait`) instead of returning to the executor, whose
         wake-up costs several times the judgement of a sample: under a steady stream the
-        executor then turns once per budget, serving the timers and services that are
-        ready, instead of once per message.
+        executor then turns about once per :data:`LINGER`, serving the timers and services
+        that are ready, instead of once per message.
         """
         while self._drain():
             self._flush()
