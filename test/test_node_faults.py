@@ -17,6 +17,7 @@ detector with the paper's robot, and a driver node recording every output):
   the old and the new value.
 """
 
+import math
 import os
 from pathlib import Path
 import re
@@ -523,8 +524,14 @@ def test_saturation_flag_edge_log_count_and_marker_agree(make_cell):
 
 
 def _feed(lag, rate, count, start, waited):
-    """Take ``count`` samples arrived at ``rate`` (Hz) from ``start`` (s), each ``waited`` s."""
-    return [lag.sample(start + k / rate, start + k / rate + waited) for k in range(count)]
+    """
+    Take ``count`` samples of a ``rate`` (Hz) stream from ``start`` (s), each ``waited`` s.
+
+    Each arrives at its stamp.
+    """
+    for k in range(count):
+        stamp = start + k / rate
+        lag.sample(stamp, stamp + waited, stamp)
 
 
 def test_a_sample_is_stale_once_it_waited_half_the_input_queue_s_span():
@@ -532,40 +539,40 @@ def test_a_sample_is_stale_once_it_waited_half_the_input_queue_s_span():
     # unsafe unjudged, so the node catches up before the queue overflows and loses samples
     # without a flag.
     lag = Lag(late_after=0.05, stale_after=0.5, queue_depth=1000)
-    _feed(lag, 5000.0, 500, 10.0, 0.001)  # keeping up: the rate is learnt
+    _feed(lag, 5000.0, Lag.PERIOD_SAMPLES - 1, 10.0, 0.001)
+    assert lag.stale_limit == 0.5  # not yet a period's worth of samples
+    _feed(lag, 5000.0, 1, 11.0, 0.001)
     assert lag.period == pytest.approx(2e-4) and lag.stale_limit == pytest.approx(0.1)
     assert lag.late == lag.stale == 0
-    # Behind: the queue lost samples between those taken (one in five kept); the rate
-    # learnt while keeping up stands, and 80 ms is late but not stale.
-    _feed(lag, 1000.0, 50, 20.0, 0.08)
-    assert lag.stale_limit == pytest.approx(0.1) and (lag.late, lag.stale) == (50, 0)
-    _feed(lag, 1000.0, 10, 30.0, 0.15)
-    assert (lag.late, lag.stale) == (60, 10)
-    # A pause of the stream is no gap between samples.
-    _feed(lag, 5000.0, 1, 90.0, 0.001)
-    assert lag.period == pytest.approx(2e-4)
+    # Behind from the start: the queue lost two samples in three, but not between two of
+    # those taken; 80 ms is late, not stale.
+    behind = Lag(late_after=0.05, stale_after=0.5, queue_depth=1000)
+    for k in range(Lag.PERIOD_SAMPLES):
+        stamp = 20.0 + (k // 2 * 3 + k % 2) / 5000.0  # pairs of consecutive samples
+        behind.sample(stamp, stamp + 0.08, stamp)
+    assert behind.period == pytest.approx(2e-4) and behind.stale_limit == pytest.approx(0.1)
+    assert (behind.late, behind.stale) == (Lag.PERIOD_SAMPLES, 0)
+    _feed(behind, 5000.0, 10, 30.0, 0.15)
+    assert (behind.late, behind.stale) == (Lag.PERIOD_SAMPLES + 10, 10)
 
 
-def test_the_input_rate_is_a_mean_over_bursts_and_the_stale_limit_never_below_late():
+def test_the_input_period_ignores_pauses_steps_back_and_missing_stamps():
     lag = Lag(late_after=0.05, stale_after=0.5, queue_depth=1000)
-    # The middleware delivers 5 kHz in bursts of ten every 2 ms.
-    for k in range(30):
-        for _ in range(10):
-            lag.sample(10.0 + 0.002 * k, 10.0 + 0.002 * k + 0.001)
-        if k < 9:  # fewer than a hundred gaps known: half a second still
-            assert lag.stale_limit == 0.5
-    assert lag.period == pytest.approx(2e-4, rel=0.1)
-    assert lag.stale_limit == pytest.approx(0.1, rel=0.1)
+    for k in range(Lag.PERIOD_SAMPLES):
+        stamp = 10.0 + k / 5000.0 + (1.0 if k > 100 else 0.0)  # a pause of a second
+        lag.sample(stamp, stamp + 0.001, stamp if k % 7 else (math.nan, 1.0)[k % 2])
+    assert lag.period == pytest.approx(2e-4)
+    # Where the queue spans less than late_after, a sample is stale once it is late.
     fast = Lag(late_after=0.05, stale_after=0.5, queue_depth=1000)
-    _feed(fast, 50000.0, 500, 10.0, 0.001)  # the queue spans 20 ms
+    _feed(fast, 50000.0, Lag.PERIOD_SAMPLES, 10.0, 0.001)
     assert fast.stale_limit == 0.05
 
 
 def test_at_1_khz_and_without_a_queue_depth_stale_means_half_a_second():
     for depth, rate in ((1000, 1000.0), (None, 5000.0)):
         lag = Lag(late_after=0.05, stale_after=0.5, queue_depth=depth)
-        _feed(lag, rate, 500, 10.0, 0.001)
-        assert lag.stale_limit == 0.5
+        _feed(lag, rate, 2 * Lag.PERIOD_SAMPLES, 10.0, 0.001)
+        assert lag.stale_limit == pytest.approx(0.5)
         _feed(lag, rate, 10, 20.0, 0.3)
         assert (lag.late, lag.stale) == (10, 0)
 

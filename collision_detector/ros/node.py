@@ -257,8 +257,8 @@ class CollisionDetectorNode(Node):
             if taken is None:
                 self._drain_joint_states()
                 return self._budget.left()
-            self._joint_states_for(taken[0])
-            waited = self._waited(taken[1])
+            stamp = self._joint_states_for(taken[0])
+            waited = self._waited(taken[1], stamp)
             if waited > self._lag.stale_limit:
                 self._stale_wrench(taken[0], waited)
             else:
@@ -293,13 +293,18 @@ class CollisionDetectorNode(Node):
             self._held_joint_state = None
             self._guarded_joint_state(held[1])
 
-    def _joint_states_for(self, wrench: bytes):
-        """Handle the queued joint states a wrench sample needs (up to JOINTS_AHEAD past it)."""
+    def _joint_states_for(self, wrench: bytes) -> float:
+        """
+        Handle the queued joint states a wrench sample needs (up to JOINTS_AHEAD past it).
+
+        Returns the sample's stamp, s (inf when it has none).
+        """
         try:
             stamp = cdr.parse_stamp(wrench)
         except ValueError:
             stamp = math.inf  # malformed: its judgement needs no joint state
         self._drain_joint_states(stamp + JOINTS_AHEAD)
+        return stamp
 
     # -- the error boundary -------------------------------------------------------------
 
@@ -387,9 +392,9 @@ class CollisionDetectorNode(Node):
         self._diagnostics.wrench(stamp, frame_id, f'stale: waited {waited * 1e3:.0f} ms, '
                                                   'flagged unsafe unjudged')
 
-    def _waited(self, arrival: float) -> float:
+    def _waited(self, arrival: float, stamp: float) -> float:
         """Return how long (s) a sample that arrived at ``arrival`` (s) waited; log if late."""
-        lag = self._lag.sample(arrival, time.time())
+        lag = self._lag.sample(arrival, time.time(), stamp)
         if lag > self._lag.late_after:
             stale = lag > self._lag.stale_limit
             self._warn('lag', f'falling behind the input: a wrench sample waited '

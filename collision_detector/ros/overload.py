@@ -16,6 +16,7 @@ costs next to nothing, and so catches up with its input instead of judging ever 
 samples (whose verdict would come too late to stop anything).
 """
 
+import math
 import time
 from typing import Callable, Optional
 
@@ -84,16 +85,20 @@ class Lag:
     Attributes
     ----------
     period : float
-        s, the mean time between two arrivals while the node keeps up (the mean of the
-        first :data:`PERIOD_SAMPLES`, then an exponential average over about as many).
+        s, the input's sample period: the shortest gap between the stamps of two samples
+        taken one after the other, over the last :data:`PERIOD_SAMPLES` samples (0 before).
+        Behind, the queue may lose samples between two taken ones, but never adds any,
+        and while a node takes samples faster than they arrive some of them are
+        consecutive; jitter of the stamps makes it shorter (the limit more cautious).
+        Arrival times would not do: the middleware delivers in bursts.
     stale_limit : float
         s, the wait beyond which a sample is stale now: ``stale_after``, or half the
-        queue's span at ``period`` once that many gaps are known and it is shorter, but
-        never less than ``late_after``.
+        queue's span at ``period`` when that is shorter, but never less than
+        ``late_after``.
 
     """
 
-    PERIOD_SAMPLES = 100
+    PERIOD_SAMPLES = 256
 
     def __init__(self, late_after: float = 0.05, stale_after: float = 0.5,
                  queue_depth: Optional[int] = None):
@@ -102,15 +107,16 @@ class Lag:
         self.queue_depth = queue_depth
         self.stale_limit = stale_after
         self.period = 0.0
-        self._arrival = None  # s, of the previous sample
-        self._gaps = 0  # gaps between arrivals averaged into the period
+        self._stamp = math.nan  # s, of the previous sample
+        self._shortest = math.inf  # s, the shortest gap of the samples counted
+        self._counted = 0  # samples towards the next period
         self.late = 0  # samples judged late since the start
         self.stale = 0  # samples flagged unsafe unjudged since the start
         self.worst = 0.0  # s, the largest lag since the last :meth:`take_worst`
 
-    def sample(self, arrival: float, now: float) -> float:
+    def sample(self, arrival: float, now: float, stamp: float = math.nan) -> float:
         """
-        Take one sample taken from the queue: its arrival and the time now (s, system clock).
+        Take one sample from the queue: its arrival, the time now (s, system clock), its stamp.
 
         Returns
         -------
@@ -118,19 +124,18 @@ class Lag:
             s, how long it waited; it is stale when that exceeds :attr:`stale_limit`.
 
         """
-        lag = now - arrival
-        previous, self._arrival = self._arrival, arrival
-        if previous is not None and self.queue_depth and lag <= self.late_after:
-            # While the node keeps up the samples taken are consecutive: their gaps are the
-            # input's (behind, the queue may have lost some between two of them). The
-            # middleware delivers in bursts: only a mean over many gaps is the period.
-            gap = arrival - previous
-            if 0.0 <= gap < self.stale_after:  # not across a pause of the stream
-                self._gaps += 1
-                self.period += (gap - self.period) / min(self._gaps, self.PERIOD_SAMPLES)
-                if self._gaps >= self.PERIOD_SAMPLES:
+        if self.queue_depth:
+            gap, self._stamp = stamp - self._stamp, stamp
+            if 0.0 < gap < self._shortest:  # NaN (no stamp) and steps back fail
+                self._shortest = gap
+            self._counted += 1
+            if self._counted >= self.PERIOD_SAMPLES:
+                if self._shortest < self.stale_after:
+                    self.period = self._shortest
                     self.stale_limit = min(self.stale_after, max(
                         self.late_after, 0.5 * self.queue_depth * self.period))
+                self._shortest, self._counted = math.inf, 0
+        lag = now - arrival
         if lag > self.late_after:
             self.late += 1
         if lag > self.stale_limit:
