@@ -535,9 +535,8 @@ def _step_bound(window: _CentredWindow, evidence: np.ndarray, sigma: np.ndarray,
     window : _CentredWindow
         The window's fit and steps.
     evidence : numpy.ndarray
-        (n, 2k + l or k) |S| of every step, a row per joint: the rows of
-        ``window.operator`` applied to the window's q̇ samples past the residual, as
-        magnitudes, transposed.
+        (2k + l or k, n) |S| of every step: the rows of ``window.operator`` applied to
+        the window's q̇ samples past the residual, as magnitudes.
     sigma : numpy.ndarray
         (n,) noise of a q̇ sample, rad/s.
     history_limit : float
@@ -546,13 +545,14 @@ def _step_bound(window: _CentredWindow, evidence: np.ndarray, sigma: np.ndarray,
     """
     count = window.count
     scanned = len(window.gains)
-    totals = evidence[:, :scanned] * window.gains + (3.0 * sigma)[:, None] * window.noise
-    bound = totals[:, :count].max(axis=1)
+    totals = window.gains[:, None] * evidence[:scanned] + window.noise[:, None] * (3.0 * sigma)
+    own = totals[:count]
+    bound = np.maximum.reduce(own, axis=0)
     if scanned > count:
         # Per step the tighter scan, where the history scan holds; else the own scan's.
-        both = np.minimum(totals[:, :count], totals[:, count:]).max(axis=1)
-        holds = evidence[:, scanned:].max(axis=1) <= history_limit * sigma
-        bound = np.where(holds, both, bound)
+        tighter = np.maximum.reduce(np.minimum(own, totals[count:]), axis=0)
+        holds = np.maximum.reduce(evidence[scanned:], axis=0) <= history_limit * sigma
+        bound = np.where(holds, tighter, bound)
     return np.maximum(bound, (3.0 * window.norm) * sigma)
 
 
@@ -877,24 +877,23 @@ class JointStateBuffer:
         start = min(past, lo)
         window = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
         # One product gives the fit, its residual and the evidence of each jerk step (the
-        # residual along the step's shape); transposed, a contiguous row per joint, along
-        # which the reductions over the steps run.
-        result = (window.operator @ velocities.values[start:hi]).T.copy()
+        # residual along the step's shape). The reductions are the ufuncs' own (the
+        # array methods wrap them in Python).
+        result = window.operator @ velocities.values[start:hi]
         steps = window.steps
-        residual = result[:, 3:steps]
-        evidence = np.abs(result[:, steps:])
+        residual = result[3:steps]
+        evidence = np.abs(result[steps:])
         # The spread of what the likeliest step leaves measures the noise; the stream's
         # noise is the floor.
-        likeliest = evidence[:, :window.count].max(axis=1)
-        left = np.einsum('ij,ij->i', residual, residual) - likeliest * likeliest
+        likeliest = np.maximum.reduce(evidence[:window.count], axis=0)
+        left = np.add.reduce(residual * residual, axis=0) - likeliest * likeliest
         dof = steps - 7
         spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0
         sigma = np.maximum(spread, self._noise)
         bound = _step_bound(window, evidence, sigma, self.config.history_evidence)
         noise = window.norm * sigma
-        fit = result[:, :2].T.copy()
-        ddq = fit[1]
-        return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=fit[0],
+        ddq = result[1]
+        return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=result[0],
                               ddq=ddq, ddq_uncertainty=bound, ddq_noise=noise), None
 
 
