@@ -272,8 +272,8 @@ class ErrorDirections:
     Attributes
     ----------
     directions : numpy.ndarray
-        (k, 6) c / δ-normalised directions: rows c with Σ_k |c_k| = 1 in units of δ
-        (c·r / δ).
+        (k, 6) directions c in δ-normalised coordinates, Σ_k |c_k| = 1: c·(r / δ) is a
+        wrench's component along each, in nominal thresholds.
     magnitudes : numpy.ndarray
         (k, 6) |c|, for what the prediction misses per axis.
     reach : numpy.ndarray
@@ -295,16 +295,16 @@ def error_directions(scaled: np.ndarray, motion: np.ndarray, noise: np.ndarray
     """
     Return the directions that judge a prediction's wrench against its q̈-error set.
 
-    The least excess of a wrench over the set is a linear program's optimum (for the
-    motion's part of the bound; the noise's quadrature makes it a little smoother), and
-    its dual's optimum lies at a vertex: a direction c orthogonal to the columns B_j of
-    some p "free" joints (c·B_j = 0: their q̈ error cannot help along c) with at most p + 1
-    non-zero components, which makes c the generalized cross product of those columns on
-    those p + 1 axes. p = 0 gives the axes (the per-axis test, left out here: the caller
-    makes it); p = n, on a robot with fewer than six joints, the directions outside
-    range(B), along which no q̈ error reaches at all. Every vertex is taken up to four
-    joints (so the test is exact on the motion's part of the bound); beyond, the vertices
-    with the fewest free joints, at most ``_MAX_DIRECTIONS`` of them.
+    The least excess of a wrench over the set is a linear program's optimum for the
+    motion's part of the bound (the noise's quadrature makes it a second-order cone
+    program), and its dual's optimum lies at a vertex: a direction c orthogonal to the
+    columns B_j of some p "free" joints (c·B_j = 0: their q̈ error cannot help along c)
+    with at most p + 1 non-zero components, which makes c the generalized cross product of
+    those columns on those p + 1 axes. p = 0 gives the axes (the per-axis test, left out
+    here: the caller makes it); p = n, on a robot with fewer than six joints, the
+    directions outside range(B), along which no q̈ error reaches at all. Every vertex is
+    taken up to four joints (so the test is exact on the motion's part of the bound);
+    beyond, the vertices with the fewest free joints, at most ``_MAX_DIRECTIONS`` of them.
 
     Parameters
     ----------
@@ -371,8 +371,9 @@ def set_excess(compensated: np.ndarray, nominal: np.ndarray, error_set: ErrorSet
              / Σ_k |c_k| δ_k - 1
 
     whatever c is (a unit axis gives the per-axis excess): the bound is sound for any
-    choice of directions, and the largest over the dual's vertices
-    (:func:`error_directions`) is the least x itself, but for the noise's quadrature.
+    choice of directions, and with the axes the largest over the dual's vertices
+    (:func:`error_directions`; all of them up to four joints) is the least x itself, but
+    for the noise's quadrature.
     First, as cheap as two products: r is inside the set (x <= 0, no direction can show
     more) when what its least-squares q̈ error, clipped to the motion's bounds, leaves
     lies within the nominal box; the directions are evaluated only otherwise.
