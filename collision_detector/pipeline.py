@@ -126,6 +126,95 @@ class SampleResult:
     settled: Tuple[Tuple[float, np.ndarray], ...] = ()
 
 
+@dataclass(frozen=True)
+class JerkReport:
+    """
+    Joint states whose two q̈ estimates disagree beyond their bounds, over one period.
+
+    The causal q̈ bound assumes |jerk| <= ``max_jerk`` (and the measured encoder noise);
+    the centred estimate of the same joint state, a look-ahead later, has its own bound.
+    Where the two differ by more than both bounds together, an assumption was broken:
+    the motion was harsher than ``max_jerk`` (or the encoders noisier than measured), and
+    the immediate check's widening was too narrow at that joint state.
+
+    Attributes
+    ----------
+    counts : numpy.ndarray
+        (n,) per joint, the joint states beyond the bounds in the period.
+    worst_ratio : float
+        Largest |q̈ centred - q̈ causal| / (causal bound + centred bound) in the period,
+        over the joints (above 1: beyond); 0 when no joint state was compared.
+    worst_joint : int
+        Index of the joint where ``worst_ratio`` was seen (-1: none).
+    beyond : int
+        Joint states beyond the bounds at some joint in the period.
+    checked : int
+        Joint states compared in the period.
+
+    """
+
+    counts: np.ndarray
+    worst_ratio: float = 0.0
+    worst_joint: int = -1
+    beyond: int = 0
+    checked: int = 0
+
+
+class JerkBoundCheck:
+    """
+    Compares each settled joint state's q̈ with its immediate twin's; counts the breaches.
+
+    It observes only: no judgement of the pipeline depends on it.
+
+    Parameters
+    ----------
+    n : int
+        Number of joints.
+
+    """
+
+    def __init__(self, n: int):
+        self._n = n
+        self._checked_until = -math.inf  # s; newest settled stamp compared
+        self._start_period()
+
+    def _start_period(self):
+        self._counts = np.zeros(self._n, dtype=int)
+        self._worst_ratio = 0.0
+        self._worst_joint = -1
+        self._beyond = self._checked = 0
+
+    def restart(self):
+        """Forget where the comparison was (the joint states were forgotten)."""
+        self._checked_until = -math.inf
+
+    def update(self, predictor: LoadPredictor):
+        """Compare the settled predictions made since the last call with their twins."""
+        for prediction in predictor.settled_after(self._checked_until):
+            self._checked_until = prediction.stamp
+            twin = prediction.twin
+            if twin is None:
+                continue
+            settled, causal = prediction.state, twin.state
+            bound = settled.ddq_uncertainty + causal.ddq_uncertainty
+            ratio = np.abs(settled.ddq - causal.ddq) / np.maximum(bound, 1e-12)
+            beyond = ratio > 1.0
+            self._counts += beyond
+            self._beyond += bool(beyond.any())
+            self._checked += 1
+            joint = int(np.argmax(ratio))
+            if ratio[joint] > self._worst_ratio:
+                self._worst_ratio, self._worst_joint = float(ratio[joint]), joint
+
+    def take(self) -> JerkReport:
+        """Return the period's report and start a new period."""
+        report = JerkReport(counts=self._counts, worst_ratio=self._worst_ratio,
+                            worst_joint=self._worst_joint, beyond=self._beyond,
+                            checked=self._checked)
+        self._start_period()
+        return report
+
+
 class Pipeline:
     """
     The detector's whole numerical state for one robot and one sensor.
@@ -159,6 +248,7 @@ class Pipeline:
         # Samples settled by joint states alone while a tare runs, for the next wrench's turn.
         self._settled_for_tare: deque = deque(maxlen=config.max_pending)
         self._thresholds = config.detection.thresholds
+        self.jerk_check = JerkBoundCheck(dynamics.n)
 
     def reconfigure(self, config: PipelineConfig, bias_changed: bool = False):
         """
@@ -200,6 +290,7 @@ class Pipeline:
         self.detector.reset()
         self.settled.reset()
         self._settled_for_tare.clear()
+        self.jerk_check.restart()
         self._last_stamp = -math.inf
         self._jumped_back = 0
 
@@ -211,6 +302,7 @@ class Pipeline:
         stored, so the robot's state is unknown until fresh joint states rebuild them.
         """
         self.predictor.reset()
+        self.jerk_check.restart()
 
     @property
     def collision(self) -> bool:
@@ -234,6 +326,7 @@ class Pipeline:
             self.reset()
             problem = 'joint state time jumped back; buffers reset'
         stored = predictor.add(stamp, names, positions, velocities)
+        self.jerk_check.update(predictor)
         return stored or problem
 
     def settle(self) -> Tuple[Tuple[float, np.ndarray], ...]:

@@ -261,6 +261,15 @@ class LoadPredictor:
         """Newest stamp with a settled prediction, s (-inf: none)."""
         return self._settled[-1].stamp if self._settled else -np.inf
 
+    def settled_after(self, stamp: float) -> Tuple[Prediction, ...]:
+        """Return the settled predictions stamped after ``stamp`` (s), oldest first."""
+        newer = []
+        for prediction in reversed(self._settled):
+            if prediction.stamp <= stamp:
+                break
+            newer.append(prediction)
+        return tuple(reversed(newer))
+
     def add(self, stamp: float, names: Sequence[str], positions: Sequence[float],
             velocities: Sequence[float] = ()) -> Optional[str]:
         """Store a joint state and predict at it; returns what was wrong, if anything."""

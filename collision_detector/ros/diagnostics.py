@@ -6,7 +6,8 @@ statuses and key/value pairs a user reads with ``ros2 topic echo``:
 
 * :data:`NAME`, the detection: its level from what went wrong in the period (ERROR:
   faulted samples, unexpected errors caught or a stopped wrench stream; WARN: joint-state
-  problems, a poorly conditioned contact point; STALE: no wrench yet);
+  problems, a poorly conditioned contact point, joint states where the motion broke the
+  declared jerk bound (:func:`jerk_text`); STALE: no wrench yet);
 * :data:`LOAD_NAME`, how the node keeps up with its input (WARN: samples judged late, the
   node falling behind), apart because it depends on the machine, not on the input.
 """
@@ -20,6 +21,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
 import numpy as np
+
+from ..pipeline import JerkReport
 
 NAME = 'collision_detector: detector'
 LOAD_NAME = 'collision_detector: load'
@@ -67,6 +70,8 @@ class Diagnostics:
         self.last_joint_problem = ''
         self.last_contact = None
         self.payload = 'none'
+        self.joint_names: tuple = ()
+        self.jerk_breaches = 0  # joint states beyond the jerk bound since the start
         self.faulted = False
         self.errors = 0
         self.last_error = ''
@@ -123,7 +128,8 @@ class Diagnostics:
             self._poor = True
 
     def report(self, active: bool, bias: np.ndarray, hardware_id: str,
-               load: Load = Load()) -> DiagnosticArray:
+               load: Load = Load(), jerk: Optional[JerkReport] = None
+               ) -> DiagnosticArray:
         """Build the status of the period now ending and start a new period."""
         now = time.monotonic()
         elapsed = max(now - self._period_start, 1e-9)
@@ -150,6 +156,11 @@ class Diagnostics:
         if self._joint_problems:
             doubts.append(f'{self._joint_problems} joint states with problems, last: '
                           f'{self.last_joint_problem}')
+        jerk_doubt = None if jerk is None else jerk_text(jerk, self.joint_names)
+        if jerk is not None:
+            self.jerk_breaches += jerk.beyond
+        if jerk_doubt is not None:
+            doubts.append(jerk_doubt)
         if self._poor:
             doubts.append('contact point poorly conditioned (not fixed along the line of '
                           'action)')
@@ -167,7 +178,7 @@ class Diagnostics:
         else:
             state = 'collision' if active else 'clear'
         status.values = [KeyValue(key=key, value=value) for key, value in
-                         self._values(elapsed, now, wrench_age, state, bias)]
+                         self._values(elapsed, now, wrench_age, state, bias, jerk)]
         load_status = self._load_status(load, status.hardware_id)
         self._start_period(now)
         return DiagnosticArray(status=[status, load_status])
@@ -194,7 +205,7 @@ class Diagnostics:
         )]
         return status
 
-    def _values(self, elapsed, now, wrench_age, state, bias):
+    def _values(self, elapsed, now, wrench_age, state, bias, jerk):
         def age(value):
             return 'never' if value is None else f'{value:.3f}'
 
@@ -214,6 +225,9 @@ class Diagnostics:
             ('samples processed', str(self.samples)),
             ('bias (N, N m)', _vector(bias)),
             ('payload in use', self.payload),
+            ('joint states beyond the jerk bound', str(self.jerk_breaches)),
+            ('worst joint acceleration disagreement / bound (period)',
+             'none' if jerk is None or not jerk.checked else f'{jerk.worst_ratio:.3g}'),
         ]
         if contact is None:
             entries.append(('last contact point (m)', 'none'))
@@ -230,6 +244,23 @@ class Diagnostics:
 
 def _vector(values) -> str:
     return '[' + ', '.join(f'{v:.4f}' for v in values) + ']'
+
+
+def jerk_text(jerk: JerkReport, joint_names=()) -> Optional[str]:
+    """
+    Say that the motion broke the declared jerk bound in a period, None if it did not.
+
+    ``joint_names`` name the joints by index (a joint without one goes by its index).
+    """
+    if not jerk.beyond:
+        return None
+    joint = jerk.worst_joint
+    name = joint_names[joint] if 0 <= joint < len(joint_names) else f'joint {joint}'
+    return (f'{jerk.beyond} of {jerk.checked} joint states beyond the declared jerk bound '
+            f'(worst at {name}: causal and centred accelerations {jerk.worst_ratio:.2f} '
+            "times their bounds apart), the immediate check's widening too narrow there: "
+            'raise joint_state_max_jerk to the peak jerk of the motion, or check the encoder '
+            'noise')
 
 
 def payload_text(payload, frame: str) -> str:
