@@ -30,6 +30,7 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import serialize_message
 import ros_helpers as rh
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -436,3 +437,52 @@ def test_wrench_in_another_frame_is_refused(make_cell):
     feed_static(cell, T0 + 0.05, 50, static_load_at_zero(), frame_id='ft_sensor')
     assert not any(cell.drain()[50:])
     assert rh.wait_for(lambda: len(cell.compensated) == 50, 2.0)
+
+
+def test_a_changed_flag_is_published_before_the_next_sample_is_judged(context):
+    """Within a burst, equal flags wait for the flush, the first unsafe one does not."""
+    values = load_params_file(PAPER_ROBOT)
+    node = CollisionDetectorNode(
+        context=context, namespace=f'/cell{next(_namespaces)}',
+        parameter_overrides=[Parameter(name, value=value) for name, value in values.items()])
+    log = []
+
+    class Recorder:
+        def publish(self, data):
+            log.append(('published', data))
+
+    judge = node.pipeline.process
+
+    def process(*args):
+        result = judge(*args)
+        log.append(('judged', result.collision))
+        return result
+
+    try:
+        node._collision_pub, node._compensated_pub = Recorder(), Recorder()
+        node.pipeline.process = process
+        serialize = serialize_message
+        for k in range(40):  # the robot at rest, joint states ahead of the wrenches
+            node._handle_joint_state(serialize(rh.joint_state_msg(
+                T0 - 0.02 + k * 0.002, NAMES, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))))
+        load = static_load_at_zero()
+        push = load + np.array([0.0, 100.0, 0.0, 0.0, 0.0, 0.0])
+        for k in range(30):  # 20 samples free, then a 100 N push
+            node._handle_wrench(serialize(rh.wrench_msg(T0 + k * DT, load if k < 20 else push)))
+    finally:
+        node.destroy_node()
+    flags = [entry[1] for entry in log if entry[0] == 'judged']
+    assert flags[:20] == [False] * 20 and flags[-1], 'the push was not detected'
+    first = flags.index(True)
+    # Every flag is published once, in order; the samples before the first unsafe one are
+    # out by the time it is, and it is out before the next sample is judged.
+    published = [entry[1] for entry in log if entry[0] == 'published' and len(entry[1]) == 8]
+    assert published[:first + 1] == [b'\x00\x01\x00\x00' + (b'\x01' if f else b'\x00')
+                                     + b'\x00\x00\x00' for f in flags[:first + 1]]
+    judged_at = [i for i, entry in enumerate(log) if entry[0] == 'judged']
+    out_at = [i for i, entry in enumerate(log) if entry[0] == 'published'
+              and entry[1] == published[first]]
+    assert judged_at[first] < out_at[0] < judged_at[first + 1]
+    # The free samples' flags after the first waited for the burst: none was published
+    # between its own judgement and the next.
+    assert not any(entry[0] == 'published' for entry in log[judged_at[1]:judged_at[19]])

@@ -67,7 +67,8 @@ LOG_THROTTLE = 5.0
 # Wrench samples judged between two flushes of the outputs within a wake-up: a burst of
 # publications costs a third per message of publications spread between judgements (the
 # reader is awake for the whole burst instead of woken for each), and ten samples' work
-# (under a millisecond) is what the first flag of a burst waits at most for it.
+# (under a millisecond) is what a flag waits at most for it; a flag that changes (the
+# first unsafe one of a collision) does not wait (see _queue_flag).
 FLUSH_EVERY = 10
 # s; the longest a wake-up waits for input itself once the queues are empty (within its
 # budget): the executor's own wake-up, 200-400 µs, is then paid about once per this time
@@ -122,6 +123,7 @@ class CollisionDetectorNode(Node):
         self._flags: list = []
         self._compensated: list = []
         self._points: list = []
+        self._last_flag = None  # the latest flag queued (serialized)
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -207,6 +209,19 @@ class CollisionDetectorNode(Node):
             self._guarded_wrench(msg)
             self._serve()
         finally:
+            self._flush()
+
+    def _queue_flag(self, flag: bytes):
+        """
+        Queue one sample's serialized ``~/collision`` flag; publish at once when it changes.
+
+        A flag that says what the previous one said may wait for the burst (see
+        :meth:`_flush`); a change, above all the first unsafe flag, goes out without
+        waiting for the rest of the wake-up's samples.
+        """
+        self._flags.append(flag)
+        if flag != self._last_flag:
+            self._last_flag = flag
             self._flush()
 
     def _flush(self):
@@ -324,7 +339,7 @@ class CollisionDetectorNode(Node):
         except Exception as error:  # the boundary: nothing unexpected ends the node
             self._caught('wrench sample', error)
             if not self._published:
-                self._flags.append(cdr.BOOL_TRUE)  # unknown: unsafe
+                self._queue_flag(cdr.BOOL_TRUE)  # unknown: unsafe
 
     def _guarded_diagnostics(self):
         try:
@@ -363,7 +378,7 @@ class CollisionDetectorNode(Node):
         result = self.pipeline.process(stamp, np.array(wrench), frame_id)
         frame = self._config.sensor_frame_id or frame_id
 
-        self._flags.append(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        self._queue_flag(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True
         if result.compensated is not None:
             self._headers.append((stamp, sec, nanosec, frame))
@@ -382,7 +397,7 @@ class CollisionDetectorNode(Node):
 
     def _stale_wrench(self, data: bytes, waited: float):
         """Flag a sample that waited ``waited`` s unsafe without judging it (catch up)."""
-        self._flags.append(cdr.BOOL_TRUE)
+        self._queue_flag(cdr.BOOL_TRUE)
         try:
             sec, nanosec, frame_id, _ = cdr.parse_wrench_stamped(data)
         except ValueError:
@@ -411,7 +426,7 @@ class CollisionDetectorNode(Node):
         for it and the stamp history the stop check uses is left alone.
         """
         result = self.pipeline.process(math.nan, np.full(6, np.nan), self._config.sensor_frame_id)
-        self._flags.append(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
+        self._queue_flag(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True
         fault = f'malformed wrench message: {error}'
         self._diagnostics.wrench(None, '', fault)
