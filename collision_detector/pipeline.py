@@ -198,13 +198,14 @@ class JerkBoundCheck:
             settled, causal = prediction.state, twin.state
             bound = settled.ddq_uncertainty + causal.ddq_uncertainty
             ratio = np.abs(settled.ddq - causal.ddq) / np.maximum(bound, 1e-12)
-            beyond = ratio > 1.0
-            self._counts += beyond
-            self._beyond += bool(beyond.any())
             self._checked += 1
-            joint = int(np.argmax(ratio))
-            if ratio[joint] > self._worst_ratio:
-                self._worst_ratio, self._worst_joint = float(ratio[joint]), joint
+            joint = int(ratio.argmax())
+            worst = float(ratio[joint])
+            if worst > 1.0:  # the rare case: the per-joint counts only then
+                self._counts += ratio > 1.0
+                self._beyond += 1
+            if worst > self._worst_ratio:
+                self._worst_ratio, self._worst_joint = worst, joint
 
     def take(self) -> JerkReport:
         """Return the period's report and start a new period."""

@@ -109,6 +109,18 @@ _DRIFT_FLOOR = 1e-4
 _POSITION_STEP = 1e-6
 
 
+def _bound_parts(state: KinematicState) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+    """
+    Split a state's q̈ bound u (rad/s², per joint) into its motion part and its noise's 1σ.
+
+    u = motion + 3σ; the noise part is None where the state has none (u is all motion).
+    """
+    noise = state.ddq_noise
+    if noise is None:
+        return state.ddq_uncertainty, None
+    return state.ddq_uncertainty - 3.0 * noise, noise
+
+
 def _widening(sensitivity: np.ndarray, state: KinematicState) -> np.ndarray:
     """
     Return what a state's q̈ error can put on each axis of the load, N and N m.
@@ -116,10 +128,9 @@ def _widening(sensitivity: np.ndarray, state: KinematicState) -> np.ndarray:
     The motion's part of the bound adds up over the joints at its worst, |B| u; the noise,
     independent between the joints' encoders, adds in quadrature: 3 sqrt(B² σ²).
     """
-    if state.ddq_noise is None:
-        return sensitivity @ state.ddq_uncertainty
-    noise = state.ddq_noise
-    motion = state.ddq_uncertainty - 3.0 * noise
+    motion, noise = _bound_parts(state)
+    if noise is None:
+        return sensitivity @ motion
     return sensitivity @ motion + 3.0 * np.sqrt((sensitivity * sensitivity) @ (noise * noise))
 
 
@@ -372,12 +383,9 @@ class LoadPredictor:
             return None
         model = newest.error_model
         if model is None or model[0] is not nominal:
-            state = newest.state
-            if state.ddq_noise is None:
-                motion, noise = state.ddq_uncertainty, np.zeros(self.dynamics.n)
-            else:
-                noise = state.ddq_noise
-                motion = state.ddq_uncertainty - 3.0 * noise
+            motion, noise = _bound_parts(newest.state)
+            if noise is None:
+                noise = np.zeros(self.dynamics.n)
             model = newest.error_model = (
                 nominal, ErrorModel(newest.acceleration, nominal, motion, noise))
         jerk = self.config.max_jerk

@@ -72,6 +72,7 @@ class Diagnostics:
         self.payload = 'none'
         self.joint_names: tuple = ()
         self.jerk_breaches = 0  # joint states beyond the jerk bound since the start
+        self.jerk_doubt: Optional[str] = None  # the last report's jerk_text, if any
         self.faulted = False
         self.errors = 0
         self.last_error = ''
@@ -156,11 +157,11 @@ class Diagnostics:
         if self._joint_problems:
             doubts.append(f'{self._joint_problems} joint states with problems, last: '
                           f'{self.last_joint_problem}')
-        jerk_doubt = None if jerk is None else jerk_text(jerk, self.joint_names)
+        self.jerk_doubt = None if jerk is None else jerk_text(jerk, self.joint_names)
         if jerk is not None:
             self.jerk_breaches += jerk.beyond
-        if jerk_doubt is not None:
-            doubts.append(jerk_doubt)
+        if self.jerk_doubt is not None:
+            doubts.append(self.jerk_doubt)
         if self._poor:
             doubts.append('contact point poorly conditioned (not fixed along the line of '
                           'action)')

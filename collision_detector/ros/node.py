@@ -47,7 +47,7 @@ from visualization_msgs.msg import Marker
 
 from . import cdr
 from . import parameters
-from .diagnostics import Diagnostics, jerk_text, Load, payload_text
+from .diagnostics import Diagnostics, Load, payload_text
 from .guard import ErrorGuard
 from .marker import ContactMarker
 from .overload import Budget, Lag
@@ -149,6 +149,7 @@ class CollisionDetectorNode(Node):
         self._headers: deque = deque(maxlen=2 * self._config.max_pending)
         self._marker = ContactMarker()
         self._diagnostics = Diagnostics()
+        self._diagnostics.joint_names = description.joint_names
         self._warn_after: dict = {}  # kind of warning -> monotonic s before which it is quiet
         self._diagnostics.payload = payload_text(config.read_payload(current),
                                                  current['payload.frame'])
@@ -479,13 +480,11 @@ class CollisionDetectorNode(Node):
         lag = self._lag
         load = Load(cut_short=self._budget.cut_short, late=lag.late, stale=lag.stale,
                     worst_lag=lag.take_worst(), late_after=lag.late_after)
-        jerk = self.pipeline.jerk_check.take()
-        self._diagnostics.joint_names = self.pipeline.dynamics.description.joint_names
         array = self._diagnostics.report(self._active, self.pipeline.bias,
-                                         self._config.sensor_frame_id, load, jerk)
-        doubt = jerk_text(jerk, self._diagnostics.joint_names)
-        if doubt is not None:
-            self._warn('jerk', doubt)
+                                         self._config.sensor_frame_id, load,
+                                         self.pipeline.jerk_check.take())
+        if self._diagnostics.jerk_doubt is not None:
+            self._warn('jerk', self._diagnostics.jerk_doubt)
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)
 
