@@ -8,7 +8,11 @@ events are generated once here (this tree's simulator), then replayed through th
 :class:`SampleResult` (the contact estimate's included), every joint state's answer and
 every tare's outcome are compared::
 
-    python -m bench.equality --baseline 95c9c1e [--quick]
+    python -m bench.equality --baseline 95c9c1e [--quick] [--batch]
+
+With ``--batch`` this tree takes each run of wrench samples between two other calls in
+random batches (1 to 30 samples) through :meth:`Pipeline.process_batch`, the baseline one
+sample at a time through :meth:`Pipeline.process`: the batches must change nothing.
 
 The scenarios: the 3-, 6- and 7-DOF robots with both localizers and pushes while moving;
 positions only; 100 and 250 Hz joint states; wrenches delivered late (behind the joint
@@ -22,6 +26,7 @@ import pickle
 import subprocess
 import sys
 import tempfile
+from typing import Optional
 
 import numpy as np
 
@@ -83,14 +88,35 @@ def events(robot: str, cell_fields: dict, options: dict) -> list:
     return [event for _, event in stream]
 
 
-def replay(robot: str, method: str, stream: list) -> list:
-    """Feed a stream to this interpreter's pipeline; return everything it answered."""
+def replay(robot: str, method: str, stream: list, batch_seed: Optional[int] = None) -> list:
+    """
+    Feed a stream to this interpreter's pipeline; return everything it answered.
+
+    With ``batch_seed``, the wrench samples between two other calls go through
+    ``process_batch`` in batches of random sizes (1 to 30, drawn from that seed).
+    """
     from collision_detector.model.description import RigidBody
     from collision_detector.pipeline import Pipeline
     pipeline = Pipeline(common.dynamics(robot), common.pipeline_config(robot, method))
     answers = []
+    rng = None if batch_seed is None else np.random.default_rng(batch_seed)
+    run = []
+
+    def flush():
+        while run:
+            size = int(rng.integers(1, 31))
+            batch, run[:size] = run[:size], []
+            for result in pipeline.process_batch([event[1] for event in batch],
+                                                 np.array([event[2] for event in batch])):
+                answers.append(('wrench', {f.name: getattr(result, f.name)
+                                           for f in fields(result)}))
+
     for event in stream:
         kind = event[0]
+        if kind == 'wrench' and rng is not None:
+            run.append(event)
+            continue
+        flush()
         if kind == 'joint_state':
             _, stamp, names, q, dq = event
             answers.append(('joint_state', pipeline.add_joint_state(
@@ -104,6 +130,7 @@ def replay(robot: str, method: str, stream: list) -> list:
             pipeline.set_payload(RigidBody(mass, np.array(com), np.diag(inertia)))
         else:
             answers.append(('tare', pipeline.start_tare()))
+    flush()
     return answers
 
 
@@ -167,7 +194,7 @@ sys.path.insert(0, sys.argv[2])
 from bench import equality
 with open(sys.argv[3], 'rb') as f:
     jobs = pickle.load(f)
-out = [equality.replay(robot, method, stream) for robot, method, stream in jobs]
+out = [equality.replay(robot, method, stream, *extra) for robot, method, stream, *extra in jobs]
 with open(sys.argv[4], 'wb') as f:
     pickle.dump(out, f)
 """
@@ -189,10 +216,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--baseline', required=True, help='git ref to compare against')
     parser.add_argument('--quick', action='store_true')
+    parser.add_argument('--batch', action='store_true',
+                        help="this tree's wrench samples through process_batch, in random "
+                        'batches')
     args = parser.parse_args(argv)
     listed = list(scenarios(args.quick))
     jobs = [(robot, method, events(robot, cell_fields, options))
             for _, robot, method, cell_fields, options in listed]
+    ours_jobs = ([job + (seed,) for seed, job in enumerate(jobs)] if args.batch else jobs)
     with tempfile.TemporaryDirectory() as folder:
         tree = Path(folder) / 'baseline'
         subprocess.run(['git', '-C', str(common.REPO_ROOT), 'worktree', 'add', '--detach',
@@ -202,15 +233,18 @@ def main(argv=None) -> int:
         finally:
             subprocess.run(['git', '-C', str(common.REPO_ROOT), 'worktree', 'remove',
                             '--force', str(tree)], check=True)
-    ours = run_tree(common.REPO_ROOT, jobs)
+    ours = run_tree(common.REPO_ROOT, ours_jobs)
+    # Batches must not change a bit; another tree may differ by rounding.
+    tolerance = 0.0 if args.batch else 1e-12
     failed = 0
     for (name, *_), mine, reference in zip(listed, ours, theirs):
         worst, mismatch, count = compare(mine, reference)
-        ok = mismatch is None and np.isfinite(worst)
+        ok = mismatch is None and worst <= tolerance
         failed += not ok
         print(f'{name:32s} {count:9d} values  max |difference| {worst:.3g}'
-              + ('' if ok else f'  MISMATCH {mismatch}'))
-    print('all equal within 1e-12' if not failed else f'{failed} scenario(s) differ')
+              + ('' if ok else f'  MISMATCH {mismatch or "beyond the tolerance"}'))
+    print(f'all equal within {tolerance:g}' if not failed
+          else f'{failed} scenario(s) differ')
     return 1 if failed else 0
 
 

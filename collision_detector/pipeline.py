@@ -23,7 +23,7 @@ offline (tests, benchmarks) as fast as the machine allows.
 from collections import deque
 from dataclasses import dataclass, field
 import math
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -427,6 +427,39 @@ class Pipeline:
                             thresholds=thresholds,
                             contact=self.settled.contact() if active else None,
                             onset=active and not was_active, tare=tare, settled=settled)
+
+    def process_batch(self, stamps: Sequence[float], wrenches: np.ndarray,
+                      frame_ids: Optional[Sequence[str]] = None) -> List[SampleResult]:
+        """
+        Judge the wrench samples taken together (e.g. in one wake-up of the node), in order.
+
+        The contract: the results, and the pipeline's state afterwards, are exactly those
+        of calling :meth:`process` on each sample in turn (every field of every
+        :class:`SampleResult` bit for bit, whatever the samples hold: faults, saturation,
+        a tare, unknown state, a collision starting or ending among them), so a caller
+        may group any run of samples that no other call (a joint state, :meth:`settle`,
+        a payload or tare request) separates.
+
+        Parameters
+        ----------
+        stamps : sequence of float
+            (k,) s, the samples' stamps, in the joint states' clock.
+        wrenches : numpy.ndarray
+            (k, 6) measured [force (N), moment (N m)] per sample, in the sensor frame.
+        frame_ids : sequence of str or None
+            (k,) each reading's frame (None: '' for all), as :meth:`process`'s.
+
+        Returns
+        -------
+        list of SampleResult
+            One per sample, in order.
+
+        """
+        stamps = np.asarray(stamps, dtype=float).tolist()
+        if frame_ids is None:
+            frame_ids = ('',) * len(stamps)
+        return [self.process(stamp, wrench, frame_id)
+                for stamp, wrench, frame_id in zip(stamps, wrenches, frame_ids)]
 
     def _stamp_fault(self, stamp: float) -> Optional[str]:
         """

@@ -1,0 +1,322 @@
+"""
+``Pipeline.process_batch`` against ``Pipeline.process``: the same results, bit for bit.
+
+Each stream (the simulated cell's joint states and wrenches, pushes while moving, with
+faults, saturated readings, gaps, tares and payload changes put in) is fed to two fresh
+pipelines: one sample at a time through ``process``, and with every run of wrench samples
+between two other calls cut into random batches (1 to 30 samples) through
+``process_batch``. Every field of every result must be equal (arrays bit for bit, not
+close), and so must every later answer: the state the batches leave is the same.
+"""
+
+from dataclasses import fields, is_dataclass, replace
+import math
+from pathlib import Path
+
+from collision_detector.detection import DetectionConfig
+from collision_detector.localization import LocalizationConfig
+from collision_detector.model.description import description_from_params, RigidBody
+from collision_detector.model.dynamics import RobotDynamics
+from collision_detector.model.validation import load_params_file
+from collision_detector.pipeline import Pipeline, PipelineConfig
+from collision_detector.sim.cell import CellConfig, SimulatedCell, surface_push, TABLE2_FORCES
+from collision_detector.sim.trajectory import MotionCycle
+import numpy as np
+import pytest
+
+CONFIG = Path(__file__).resolve().parent.parent / 'config'
+ROBOTS = {
+    'paper': ('paper_robot.yaml', MotionCycle(), (2, 1, TABLE2_FORCES[4])),
+    'six_dof': ('six_dof_arm.yaml',
+                MotionCycle(targets=(0.6, -0.5, 0.7, -0.6, 0.5, 0.8),
+                            accelerations=(0.6, 0.4, 0.6, 1.0, 1.0, 1.2)),
+                (2, 1, TABLE2_FORCES[1])),
+    'seven_dof': ('seven_dof_arm.yaml',
+                  MotionCycle(targets=(0.5, -0.4, 0.6, -0.7, 0.5, 0.8, -0.6),
+                              accelerations=(0.6, 0.4, 0.6, 0.8, 1.0, 1.0, 1.2)),
+                  (4, 1, TABLE2_FORCES[1])),
+}
+FRAME = 'ft_sensor'
+TOOL = RigidBody(2.0, np.array((0.02, -0.01, 0.08)), np.diag((4e-3, 5e-3, 3e-3)))
+
+
+def _dynamics(robot):
+    return RobotDynamics(description_from_params(load_params_file(CONFIG / ROBOTS[robot][0])))
+
+
+def _config(robot, method='least_squares', **fields_):
+    flat = load_params_file(CONFIG / ROBOTS[robot][0])
+    detection = DetectionConfig(
+        force_threshold=np.asarray(flat['detection.force_threshold'], dtype=float),
+        torque_threshold=np.asarray(flat['detection.torque_threshold'], dtype=float))
+    return PipelineConfig(detection=detection, localization=LocalizationConfig(method=method),
+                          sensor_frame_id=FRAME, **fields_)
+
+
+def _stream(robot, seconds, cell=CellConfig(), pushes=((0.25, 0.2, 8.0), (0.6, 0.25, 1.5)),
+            lag=0.0, gap=None, payload=None, tares=()):
+    """
+    Return the cell's events as the node would take them.
+
+    ``('joint_state', stamp, names, q, dq)``, ``('wrench', stamp, wrench, frame)``,
+    ``('payload', body)`` and ``('tare',)``. ``pushes``: (onset (s), duration (s), N);
+    ``lag``: joint states delivered that long (s) before the wrenches of their stamp;
+    ``gap``: (start, end) s without joint states; ``payload``, ``tares``: when (s).
+    """
+    dynamics = _dynamics(robot)
+    _, cycle, (link, segment, direction) = ROBOTS[robot]
+    made = tuple(surface_push(dynamics, cycle, link, segment, 0.5, direction, onset,
+                              duration=duration, magnitude=magnitude, wander_deg=5.0)
+                 for onset, duration, magnitude in pushes)
+    payloads = () if payload is None else ((payload, TOOL),)
+    keyed = []
+    for event in SimulatedCell(dynamics, cycle, made, cell, payloads=payloads).run(seconds):
+        if event[0] == 'joint_state':
+            if gap is None or not gap[0] <= event[1] < gap[1]:
+                keyed.append((event[1] - lag, event))
+        else:
+            keyed.append((event[1], ('wrench', event[1], np.array(event[2]), FRAME)))
+    if payload is not None:
+        keyed.append((payload + 1e-9, ('payload', TOOL)))
+    keyed += [(stamp, ('tare',)) for stamp in tares]
+    keyed.sort(key=lambda entry: entry[0])
+    return [event for _, event in keyed]
+
+
+def _wrench_indices(events):
+    return [i for i, event in enumerate(events) if event[0] == 'wrench']
+
+
+def _inject_faults(events, rng):
+    """Put every kind of bad reading and stamp into a copy of the stream."""
+    events = list(events)
+    indices = _wrench_indices(events)
+    picks = rng.choice(indices[len(indices) // 10:-10], size=60, replace=False)
+    for number, i in enumerate(sorted(picks)):
+        _, stamp, wrench, frame = events[i]
+        wrench = wrench.copy()
+        kind = number % 10
+        if kind == 0:
+            wrench[rng.integers(6)] = math.nan
+        elif kind == 1:
+            wrench[rng.integers(6)] = -math.inf
+        elif kind == 2:
+            stamp = math.nan
+        elif kind == 3:
+            stamp = -stamp if number % 20 else 0.0
+        elif kind == 4:
+            stamp = events[indices[indices.index(i) - 1]][1]  # does not advance
+        elif kind == 5:
+            frame = 'other_frame'
+        elif kind == 6:
+            stamp -= 0.2  # a stray far before the last
+        elif kind == 7:
+            stamp += 1.0  # far ahead of the joint states
+        elif kind == 8:
+            wrench[rng.integers(6)] = 900.0  # beyond the sensor's range
+        else:
+            wrench[:3] += 600.0
+        events[i] = ('wrench', stamp, wrench, frame)
+    return events
+
+
+def _time_loop(events, start, count):
+    """Repeat ``count`` wrench samples from the stream's start after ``start`` (s)."""
+    early = [event for event in events if event[0] == 'wrench'][:count]
+    at = next(i for i, event in enumerate(events) if event[0] == 'wrench' and event[1] > start)
+    return events[:at] + early + events[at:]
+
+
+def _apply(pipeline, event):
+    kind = event[0]
+    if kind == 'joint_state':
+        _, stamp, names, q, dq = event
+        return [('joint_state', pipeline.add_joint_state(stamp, names, q,
+                                                         () if dq is None else dq)),
+                ('settle', pipeline.settle())]
+    if kind == 'payload':
+        pipeline.set_payload(event[1])
+        return []
+    return [('tare', pipeline.start_tare())]
+
+
+def _sequential(pipeline, events):
+    answers = []
+    for event in events:
+        if event[0] == 'wrench':
+            answers.append(('wrench', pipeline.process(event[1], event[2], event[3])))
+        else:
+            answers += _apply(pipeline, event)
+    return answers
+
+
+def _batched(pipeline, events, rng, largest=30):
+    """Feed each run of wrench samples between other calls in random batches."""
+    answers, run = [], []
+
+    def flush():
+        while run:
+            size = int(rng.integers(1, largest + 1))
+            batch, run[:size] = run[:size], []
+            frames = [event[3] for event in batch]
+            results = pipeline.process_batch([event[1] for event in batch],
+                                             np.array([event[2] for event in batch]),
+                                             frames)
+            assert len(results) == len(batch)
+            answers.extend(('wrench', result) for result in results)
+
+    for event in events:
+        if event[0] == 'wrench':
+            run.append(event)
+        else:
+            flush()
+            answers += _apply(pipeline, event)
+    flush()
+    return answers
+
+
+def _assert_same(ours, theirs, where=''):
+    """Assert equality bit for bit: arrays by dtype, shape and bytes, floats by value."""
+    if isinstance(theirs, np.ndarray):
+        assert isinstance(ours, np.ndarray), where
+        assert ours.dtype == theirs.dtype and ours.shape == theirs.shape, where
+        assert ours.tobytes() == theirs.tobytes(), f'{where}: {ours} != {theirs}'
+    elif is_dataclass(theirs):
+        assert type(ours) is type(theirs), where
+        for f in fields(theirs):
+            _assert_same(getattr(ours, f.name), getattr(theirs, f.name), f'{where}.{f.name}')
+    elif isinstance(theirs, (tuple, list)):
+        assert isinstance(ours, (tuple, list)) and len(ours) == len(theirs), where
+        for k, (a, b) in enumerate(zip(ours, theirs)):
+            _assert_same(a, b, f'{where}[{k}]')
+    elif isinstance(theirs, float):
+        assert isinstance(ours, float), where
+        assert ours == theirs or math.isnan(ours) and math.isnan(theirs), where
+    else:
+        assert type(ours) is type(theirs) and ours == theirs, f'{where}: {ours!r} != {theirs!r}'
+
+
+def _check(robot, events, config, seeds=(0, 1), largest=30):
+    """Run the stream both ways (one random split per seed); return the sequential run."""
+    sequential = Pipeline(_dynamics(robot), config)
+    expected = _sequential(sequential, events)
+    for seed in seeds:
+        batched = Pipeline(_dynamics(robot), config)
+        got = _batched(batched, events, np.random.default_rng(seed), largest)
+        assert len(got) == len(expected)
+        for k, (ours, theirs) in enumerate(zip(got, expected)):
+            assert ours[0] == theirs[0]
+            _assert_same(ours[1], theirs[1], f'answer {k} ({theirs[0]})')
+        _assert_same(batched.bias, sequential.bias, 'bias')
+        assert batched.collision == sequential.collision
+        assert batched.tare.running == sequential.tare.running
+    return [answer for kind, answer in expected if kind == 'wrench']
+
+
+def _kinds(results):
+    faults = {result.fault for result in results if result.fault}
+    return faults, sum(result.onset for result in results)
+
+
+@pytest.mark.parametrize('robot', sorted(ROBOTS))
+@pytest.mark.parametrize('method', ('least_squares', 'projection'))
+def test_pushes_while_moving_give_the_same_results(robot, method):
+    results = _check(robot, _stream(robot, 0.9), _config(robot, method))
+    _, onsets = _kinds(results)
+    assert onsets >= 1  # the pushes are judged, not only free motion
+    assert any(result.contact is not None for result in results)
+    # Warming up, then judged: the stream's start is unknown state.
+    assert results[0].fault == 'no joint states yet'
+
+
+@pytest.mark.parametrize('robot', sorted(ROBOTS))
+def test_a_lagging_node_with_joint_states_ahead_gives_the_same_results(robot):
+    # 5 kHz wrenches, joint states taken 0.1 s before the wrenches of their stamp: every
+    # sample is between two joint states and settles at once.
+    cell = CellConfig(wrench_rate=5000.0, seed=2)
+    results = _check(robot, _stream(robot, 0.6, cell, pushes=((0.3, 0.15, 8.0),), lag=0.1),
+                     _config(robot))
+    assert sum(len(result.settled) for result in results) > 0.9 * len(results)
+    assert _kinds(results)[1] >= 1
+
+
+def test_long_runs_between_slow_joint_states_give_the_same_results():
+    # 100 Hz joint states, 5 kHz wrenches: runs of 50 samples, cut into batches up to 30.
+    cell = CellConfig(wrench_rate=5000.0, joint_state_rate=100.0, seed=4)
+    _check('six_dof', _stream('six_dof', 0.6, cell, pushes=((0.3, 0.15, 8.0),)),
+           _config('six_dof'), largest=30)
+
+
+@pytest.mark.parametrize('robot', ('paper', 'seven_dof'))
+def test_faults_and_saturation_give_the_same_results(robot):
+    rng = np.random.default_rng(7)
+    events = _inject_faults(_stream(robot, 0.9), rng)
+    config = _config(robot, saturation=np.full(6, 500.0))
+    faults, _ = _kinds(_check(robot, events, config))
+    for part in ('not finite', 'not a valid time', 'does not advance', 'before the last',
+                 'frame', 'older than the wrench', 'sensor saturated'):
+        assert any(part in fault for fault in faults), part
+
+
+def test_time_looping_back_and_a_gap_in_the_joint_states_give_the_same_results():
+    # Twelve samples from the start after 0.4 s (the first ten strays, then a reset); a
+    # gap in the joint states makes them stale, then warming up again.
+    events = _time_loop(_stream('paper', 0.9, gap=(0.55, 0.65)), 0.4, 12)
+    faults, _ = _kinds(_check('paper', events, _config('paper')))
+    assert any('before the last' in fault for fault in faults)
+    assert any('older than the wrench' in fault for fault in faults)
+
+
+@pytest.mark.parametrize('robot', ('paper', 'six_dof'))
+def test_tares_and_a_payload_change_give_the_same_results(robot):
+    # A tare in free motion (finishes), one just before the push (a collision cancels
+    # it), one during the push (refused); the tool taken up between two batches.
+    events = _stream(robot, 0.9, pushes=((0.4, 0.2, 8.0),), payload=0.7,
+                     tares=(0.1, 0.38, 0.5))
+    sequential = Pipeline(_dynamics(robot), _config(robot))
+    outcomes = [answer for kind, answer in _sequential(sequential, events) if kind == 'tare']
+    results = _check(robot, events, _config(robot, tare_samples=50))
+    tares = [result.tare for result in results if result.tare is not None]
+    assert len(tares) >= 2 and tares[0][0]  # the first one finished
+    assert not outcomes[0] and outcomes[-1] == 'a collision is active'
+
+
+def test_positions_only_and_a_dirty_reconfigured_pipeline_give_the_same_results():
+    # Joint states without velocities, and thresholds set at run time between batches.
+    cell = CellConfig(velocities=False, wrench_rate=2000.0, seed=5)
+    events = _stream('seven_dof', 0.7, cell)
+    config = _config('seven_dof')
+    tighter = replace(config, detection=replace(
+        config.detection, force_threshold=0.7 * config.detection.force_threshold))
+    at = len(events) // 2
+    expected = Pipeline(_dynamics('seven_dof'), config)
+    first = _sequential(expected, events[:at])
+    expected.reconfigure(tighter)
+    second = _sequential(expected, events[at:])
+    batched = Pipeline(_dynamics('seven_dof'), config)
+    rng = np.random.default_rng(3)
+    got = _batched(batched, events[:at], rng)
+    batched.reconfigure(tighter)
+    got += _batched(batched, events[at:], rng)
+    _assert_same(got, first + second)
+
+
+def test_frame_ids_default_to_empty_and_an_empty_batch_gives_nothing():
+    events = _stream('paper', 0.3, pushes=())
+    config = replace(_config('paper'), sensor_frame_id='')
+    expected = Pipeline(_dynamics('paper'), config)
+    batched = Pipeline(_dynamics('paper'), config)
+    assert batched.process_batch(np.zeros(0), np.zeros((0, 6))) == []
+    run, answers, theirs = [], [], []
+    for event in events + [('tare',)]:
+        if event[0] == 'wrench':
+            run.append(event)
+            theirs.append(('wrench', expected.process(event[1], event[2])))
+            continue
+        if run:
+            answers += [('wrench', result) for result in batched.process_batch(
+                np.array([e[1] for e in run]), np.array([e[2] for e in run]))]
+            run = []
+        answers += _apply(batched, event)
+        theirs += _apply(expected, event)
+    _assert_same(answers, theirs)
