@@ -124,6 +124,9 @@ class CollisionDetectorNode(Node):
         self._compensated: list = []
         self._points: list = []
         self._last_flag = None  # the latest flag queued (serialized)
+        # Wrench samples taken and parsed but not yet judged (see _drain): (stamp s, sec,
+        # nanosec, frame_id, (6,) reading) each.
+        self._run: list = []
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -264,26 +267,59 @@ class CollisionDetectorNode(Node):
         rclpy's executor costs more per wake-up than the core costs per sample; taking a
         burst of queued samples in one wake-up is what lets the node keep up at kHz rates.
         The budget bounds the burst: what is left is taken at the next wake-up, after the
-        executor served the timers and services that are ready. The outputs go out every
-        :data:`FLUSH_EVERY` samples. Returns whether the queues were emptied.
+        executor served the timers and services that are ready. Each wrench is parsed once;
+        the samples taken in a row that need no joint state between them wait in a run and
+        are judged together (:meth:`_judge_run`), before the next joint state, stale sample
+        or flush. The outputs go out every :data:`FLUSH_EVERY` samples. Returns whether the
+        queues were emptied.
         """
-        judged = 0
-        while self._budget.left():
-            taken = take_with_arrival(self._wrench_sub)
-            if taken is None:
+        budget, lag, run = self._budget, self._lag, self._run
+        wrench_sub, now = self._wrench_sub, time.time
+        taken = 0
+        while budget.left():
+            message = take_with_arrival(wrench_sub)
+            if message is None:
                 self._drain_joint_states()
-                return self._budget.left()
-            stamp = self._joint_states_for(taken[0])
-            waited = self._waited(taken[1], stamp)
-            if waited > self._lag.stale_limit:
-                self._stale_wrench(taken[0], waited)
+                self._judge_run()
+                return budget.left()
+            data, arrival = message
+            try:
+                sec, nanosec, frame_id, wrench = cdr.parse_wrench_stamped(data)
+            except ValueError:
+                self._judge_run()
+                self._malformed_in_queue(data, arrival)
             else:
-                self._guarded_wrench(taken[0])
-            judged += 1
-            if judged % FLUSH_EVERY == 0:
+                stamp = sec + nanosec * 1e-9
+                until = stamp + JOINTS_AHEAD
+                held = self._held_joint_state
+                if held is None or held[0] <= until:  # some joint state may be needed
+                    self._drain_joint_states(until)
+                waited = lag.sample(arrival, now(), stamp)
+                if waited > lag.late_after:
+                    self._late(waited)
+                if waited > lag.stale_limit:
+                    self._judge_run()
+                    self._stale_wrench(stamp, frame_id, waited)
+                else:
+                    run.append((stamp, sec, nanosec, frame_id, wrench))
+            taken += 1
+            if taken % FLUSH_EVERY == 0:
+                self._judge_run()
                 self._flush()
+        self._judge_run()
         self._budget.exhausted()
         return False
+
+    def _malformed_in_queue(self, data: bytes, arrival: float):
+        """Handle a queued wrench message that cannot be parsed (its header may be sound)."""
+        stamp = self._joint_states_for(data)
+        waited = self._lag.sample(arrival, time.time(), stamp)
+        if waited > self._lag.late_after:
+            self._late(waited)
+        if waited > self._lag.stale_limit:
+            self._stale_wrench(None, '', waited)
+        else:
+            self._guarded_wrench(data)
 
     def _drain_joint_states(self, until: float = math.inf):
         """
@@ -291,7 +327,8 @@ class CollisionDetectorNode(Node):
 
         The first one past it is held for a later wrench: after a backlog (a stall, a
         burst) the joint states then stay in step with the wrenches being judged instead
-        of running ahead of them by the whole backlog, out of the buffers' reach.
+        of running ahead of them by the whole backlog, out of the buffers' reach. The run
+        of wrenches taken before is judged before the first joint state handled here.
         """
         while self._budget.left():
             held = self._held_joint_state
@@ -307,6 +344,8 @@ class CollisionDetectorNode(Node):
                 self._held_joint_state = held
                 return
             self._held_joint_state = None
+            if self._run:
+                self._judge_run()
             self._guarded_joint_state(held[1])
 
     def _joint_states_for(self, wrench: bytes) -> float:
@@ -321,6 +360,15 @@ class CollisionDetectorNode(Node):
             stamp = math.inf  # malformed: its judgement needs no joint state
         self._drain_joint_states(stamp + JOINTS_AHEAD)
         return stamp
+
+    def _judge_run(self):
+        """Judge the parsed wrench samples waiting in the run, in order, and empty it."""
+        run = self._run
+        if not run:
+            return
+        for sample in run:
+            self._guarded_sample(*sample)
+        run.clear()
 
     # -- the error boundary -------------------------------------------------------------
 
@@ -338,9 +386,19 @@ class CollisionDetectorNode(Node):
         try:
             self._handle_wrench(data)
         except Exception as error:  # the boundary: nothing unexpected ends the node
-            self._caught('wrench sample', error)
-            if not self._published:
-                self._queue_flag(cdr.BOOL_TRUE)  # unknown: unsafe
+            self._wrench_failed(error)
+
+    def _guarded_sample(self, stamp: float, sec: int, nanosec: int, frame_id: str, wrench):
+        self._published = False
+        try:
+            self._judge(stamp, sec, nanosec, frame_id, wrench)
+        except Exception as error:  # the boundary: nothing unexpected ends the node
+            self._wrench_failed(error)
+
+    def _wrench_failed(self, error: Exception):
+        self._caught('wrench sample', error)
+        if not self._published:
+            self._queue_flag(cdr.BOOL_TRUE)  # unknown: unsafe
 
     def _guarded_diagnostics(self):
         try:
@@ -375,16 +433,28 @@ class CollisionDetectorNode(Node):
         except ValueError as error:
             self._handle_malformed_wrench(error)
             return
-        stamp = sec + nanosec * 1e-9
-        result = self.pipeline.process(stamp, np.array(wrench), frame_id)
-        frame = self._config.sensor_frame_id or frame_id
+        self._judge(sec + nanosec * 1e-9, sec, nanosec, frame_id, wrench)
 
+    def _judge(self, stamp: float, sec: int, nanosec: int, frame_id: str, wrench):
+        """Judge one parsed sample (stamp s, its header's fields, the (6,) reading)."""
+        result = self.pipeline.process(stamp, np.array(wrench), frame_id)
+        self._answer(result, sec, nanosec, frame_id, self.pipeline.collision)
+
+    def _answer(self, result, sec: int, nanosec: int, frame_id: str, active: bool):
+        """
+        Queue the outputs of one judged sample; ``active``: a collision is active after it.
+
+        The flag first (a changed one is published at once), then the settled compensated
+        wrenches, the collision's edges, the contact point, a tare's outcome, diagnostics.
+        """
+        stamp = result.stamp
+        frame = self._config.sensor_frame_id or frame_id
         self._queue_flag(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True
         if result.compensated is not None:
             self._headers.append((stamp, sec, nanosec, frame))
-        self._publish_settled(result.settled)
-        active = self.pipeline.collision
+        if result.settled:
+            self._publish_settled(result.settled)
         if active != self._active:
             self._active = active
             self._on_collision_edge(active, stamp, sec, nanosec, frame)
@@ -396,27 +466,22 @@ class CollisionDetectorNode(Node):
         if result.fault is not None:
             self._warn('wrench', f'wrench sample at {stamp:.6f} s: {result.fault}')
 
-    def _stale_wrench(self, data: bytes, waited: float):
-        """Flag a sample that waited ``waited`` s unsafe without judging it (catch up)."""
+    def _stale_wrench(self, stamp: Optional[float], frame_id: str, waited: float):
+        """
+        Flag a sample that waited ``waited`` s unsafe without judging it (catch up).
+
+        ``stamp`` (s) and ``frame_id`` are its header's; None and '' when unparsable.
+        """
         self._queue_flag(cdr.BOOL_TRUE)
-        try:
-            sec, nanosec, frame_id, _ = cdr.parse_wrench_stamped(data)
-        except ValueError:
-            stamp, frame_id = None, ''
-        else:
-            stamp = sec + nanosec * 1e-9
         self._diagnostics.wrench(stamp, frame_id, f'stale: waited {waited * 1e3:.0f} ms, '
                                                   'flagged unsafe unjudged')
 
-    def _waited(self, arrival: float, stamp: float) -> float:
-        """Return how long (s) a sample that arrived at ``arrival`` (s) waited; log if late."""
-        lag = self._lag.sample(arrival, time.time(), stamp)
-        if lag > self._lag.late_after:
-            stale = lag > self._lag.stale_limit
-            self._warn('lag', f'falling behind the input: a wrench sample waited '
-                              f'{lag * 1e3:.0f} ms for its judgement'
-                       + (' (stale: flagged unsafe unjudged)' if stale else ''))
-        return lag
+    def _late(self, lag: float):
+        """Log (throttled) that a sample waited ``lag`` s for its judgement."""
+        stale = lag > self._lag.stale_limit
+        self._warn('lag', f'falling behind the input: a wrench sample waited '
+                          f'{lag * 1e3:.0f} ms for its judgement'
+                   + (' (stale: flagged unsafe unjudged)' if stale else ''))
 
     def _handle_malformed_wrench(self, error: ValueError):
         """
