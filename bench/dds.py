@@ -254,6 +254,14 @@ def _figures(kind, rate, pub, rec, cpu, others) -> dict:
     else:
         processed, flagged = compensated, 0
     published = int(measured.sum())
+    # The flags carry no stamp, but the node publishes exactly one per wrench, in order:
+    # the k-th flag after the pause answers the k-th measured wrench when they number the
+    # measured wrenches (none lost before the node, none of the warm-up's still coming);
+    # the matching is unsound otherwise, and the flags' latency is then not given (NaN).
+    flag_latency = np.full(stamps.size, np.nan)  # ms, per wrench published
+    flags_matched = kind != 'relay' and processed == published
+    if flags_matched:
+        flag_latency[measured] = (rec['counted'][after] - sent[measured]) * 1e-6
     late = (sent - stamps) * 1e-3  # µs behind schedule
     span = (window[1] - window[0]) * 1e-9
     node_cpu = _cpu_share(cpu, 'target', window)
@@ -267,6 +275,9 @@ def _figures(kind, rate, pub, rec, cpu, others) -> dict:
         'latency_median': common.percentile(latency, 50),
         'latency_p99': common.percentile(latency, 99),
         'latency_max': common.finite_max(latency),
+        'flags_matched': flags_matched,
+        'flag_latency_median': common.percentile(flag_latency[measured], 50),
+        'flag_latency_p99': common.percentile(flag_latency[measured], 99),
         'cpu': node_cpu,
         'cpu_main': _cpu_share(cpu, 'target_main', window),
         'cpu_driver': _cpu_share(cpu, 'driver', window),
@@ -277,12 +288,18 @@ def _figures(kind, rate, pub, rec, cpu, others) -> dict:
         'late_max': common.finite_max(late[pub['measured']]),
     }
     if len(onsets):
-        result.update(_push_figures(pub, rec, cpu, stamps, sent, index, matched))
+        result.update(_push_figures(pub, rec, cpu, stamps, sent, index, matched,
+                                    flag_latency))
     return result
 
 
-def _push_figures(pub, rec, cpu, stamps, sent, index, matched) -> dict:
-    """Latency from each push's onset to the flag; drops, latency and CPU while pushed."""
+def _push_figures(pub, rec, cpu, stamps, sent, index, matched, flag_latency) -> dict:
+    """
+    Latency from each push's onset to the flag; drops, latencies and CPU while pushed.
+
+    ``flag_latency``: ms from each published wrench to its ``~/collision`` flag (NaN where
+    unknown, see :func:`_figures`).
+    """
     onsets, releases = pub['push_onsets'], pub['push_releases']
     arrivals, flags = rec['counted'], rec['flags'].astype(bool)
     from_onset, up_at_onset = [], 0
@@ -317,6 +334,8 @@ def _push_figures(pub, rec, cpu, stamps, sent, index, matched) -> dict:
         'pushed_dropped': 100.0 * float((pushed & ~got).sum()) / max(int(pushed.sum()), 1),
         'pushed_latency_median': common.percentile(latency, 50),
         'pushed_latency_p99': common.percentile(latency, 99),
+        'pushed_flag_latency_median': common.percentile(flag_latency[pushed], 50),
+        'pushed_flag_latency_p99': common.percentile(flag_latency[pushed], 99),
         'pushed_cpu': _cpu_in(cpu, 'target', list(zip(onsets.tolist(), releases.tolist()))),
     }
 
@@ -572,8 +591,8 @@ def _headline(results) -> dict:
             entry['false_events_1khz'] = push_1k['false_events']
         if push_5k is not None:
             entry['pushed_5khz'] = {k: push_5k[k] for k in (
-                'pushed_dropped', 'pushed_latency_p99', 'pushed_cpu', 'dropped',
-                'latency_p99')}
+                'pushed_dropped', 'pushed_latency_p99', 'pushed_flag_latency_p99',
+                'pushed_cpu', 'dropped', 'latency_p99', 'flag_latency_p99')}
         if free_7k is not None:
             entry['free_7khz'] = {'dropped': free_7k['dropped'],
                                   'latency_p99': free_7k['latency_p99'], 'cpu': free_7k['cpu']}
@@ -592,7 +611,9 @@ def _headline(results) -> dict:
 def _row(r: dict) -> list:
     return [LABELS[r['kind']], 'pushes' if r['pushes'] else 'free', f"{r['rate'] / 1e3:g} kHz",
             r['published'], r['processed'], common.fmt(r['dropped'], 1),
-            r['faults'] if r['kind'] != 'relay' else '–', common.fmt(r['latency_median'], 2),
+            r['faults'] if r['kind'] != 'relay' else '–',
+            common.fmt(r.get('flag_latency_median', np.nan), 2),
+            common.fmt(r.get('flag_latency_p99', np.nan), 2), common.fmt(r['latency_median'], 2),
             common.fmt(r['latency_p99'], 2), common.fmt(r['latency_max'], 1),
             common.fmt(r['cpu'], 0), common.fmt(r['cpu_per_wrench'], 0),
             f"{r['achieved']:.0f}", common.fmt(r['late_p99'] / 1e3, 2),
@@ -627,8 +648,8 @@ def _goals_table(headline, baseline) -> str:
          lambda h: h['cpu_1khz'], False),
         ('5 kHz while pushed: dropped (%)', 1.0,
          lambda h: h['pushed_5khz']['pushed_dropped'], True),
-        ('5 kHz while pushed: p99 latency (ms)', 5.0,
-         lambda h: h['pushed_5khz']['pushed_latency_p99'], False),
+        ('5 kHz while pushed: p99 latency of ~/collision (ms)', 5.0,
+         lambda h: h['pushed_5khz']['pushed_flag_latency_p99'], False),
         ('7 kHz free motion: dropped (%)', 1.0, lambda h: h['free_7khz']['dropped'], True),
     ]
     for label, limit, getter, strict in specs:
@@ -727,7 +748,10 @@ def _push_table(results) -> str:
                          f'{common.fmt(common.percentile(values, 50), 1)} / '
                          f'{common.fmt(common.percentile(values, 99), 1)}')
         cells += [r['up_at_onset'], r['false_events'], r['pushed_published'],
-                  common.fmt(r['pushed_dropped'], 1), common.fmt(r['pushed_latency_median'], 2),
+                  common.fmt(r['pushed_dropped'], 1),
+                  common.fmt(r['pushed_flag_latency_median'], 2),
+                  common.fmt(r['pushed_flag_latency_p99'], 2),
+                  common.fmt(r['pushed_latency_median'], 2),
                   common.fmt(r['pushed_latency_p99'], 2), common.fmt(r['pushed_cpu'], 0),
                   common.fmt(r['cpu'], 0)]
         rows.append(cells)
@@ -735,7 +759,8 @@ def _push_table(results) -> str:
         ['case', 'wrench rate'] + [f'{m:g} N: detected / pushes: median / p99 from onset (ms)'
                                    for m in MAGNITUDES]
         + ['flag up at onset', 'false events', 'wrenches while pushed',
-           'dropped while pushed (%)', 'latency while pushed median (ms)', 'p99 (ms)',
+           'dropped while pushed (%)', '~/collision latency while pushed median (ms)',
+           'p99 (ms)', 'compensated wrench latency while pushed median (ms)', 'p99 (ms)',
            'node CPU while pushed (%)', 'node CPU whole run (%)'], rows)
 
 
@@ -777,9 +802,16 @@ def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
           '20, 5 and 1 N in turn, 0.3 s each, one every 0.45 s, the Table 2 rise of 20 ms '
           '(raised cosine), into the links in the Table 2 layout) and the receiver '
           '(`bench/dds_publisher.py receive`: raw takes on a wait set of its own, reliable, '
-          'depth 1000). Latency = arrival of `~/compensated_wrench` at the receiver − the '
-          "wrench's publication (matched by stamp), both DDS hops and the receiver's "
-          'wake-up included; latency from onset = arrival of the first true `~/collision` '
+          'depth 1000). Latency of `~/collision` = arrival of each flag at the receiver − '
+          "the publication of the wrench it answers: the safety signal's latency (the "
+          'flags carry no stamp; the node publishes exactly one per wrench, in order, so the '
+          'k-th flag after the pause answers the k-th measured wrench, a matching sound only '
+          'when every measured wrench got a flag: where some were lost before the node it '
+          'is not given, "–"). Latency of the compensated wrench = arrival of '
+          "`~/compensated_wrench` − the wrench's publication (matched by stamp), which by "
+          'design comes a settled look-ahead (about 25 ms) after the sample. Both include '
+          "both DDS hops and the receiver's wake-up; latency from onset = arrival of the "
+          'first true `~/collision` '
           "after a push's onset − the onset (the wall-clock time the push starts in the "
           'driver\'s schedule). "processed" = `~/collision` messages after the wrench '
           'pause, "dropped" = measured wrenches without one, "faults" = processed wrenches '
@@ -807,10 +839,11 @@ def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
         results, key=lambda r: (r['rate'], r['pushes'], order[r['kind']]))]
     md.append(common.md_table(
         ['case', 'stream', 'wrench rate', 'published', 'processed', 'dropped (%)', 'faults',
-         'latency median (ms)', 'p99 (ms)', 'max (ms)', 'node CPU (%)',
+         '~/collision latency median (ms)', 'p99 (ms)',
+         'compensated wrench latency median (ms)', 'p99 (ms)', 'max (ms)', 'node CPU (%)',
          'node CPU per wrench (µs)', 'driver rate (Hz)', 'driver late p99 (ms)',
          'driver CPU (%)', 'receiver CPU (%)', 'others CPU (%)', 'load (1 min)'], rows,
-        'll' + 'r' * 16))
+        'll' + 'r' * 18))
     busy = [r for r in results if r['cpu_other'] > 20.0]
     if busy:
         md.append('\n**Disturbed: other work used more than 20 % of a core during ' + ', '.join(
@@ -823,6 +856,15 @@ def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
                   'or fail-safe): ' + ', '.join(
                       f"{LABELS[r['kind']]} {r['rate'] / 1e3:g} kHz: {r['flagged']}"
                       for r in flagged) + '.')
+    unmatched = [r for r in results if r['kind'] != 'relay' and not r['flags_matched']]
+    if unmatched:
+        md.append('\nLatency of `~/collision` not given where the flags after the pause do '
+                  'not number the measured wrenches (some lost before the node, or flags of '
+                  'the warm-up still coming after the pause), so that they cannot be matched '
+                  'to the wrenches by order: ' + ', '.join(
+                      f"{LABELS[r['kind']]} {r['rate'] / 1e3:g} kHz"
+                      f"{' pushes' if r['pushes'] else ''} ({r['dropped']:.1f} % dropped)"
+                      for r in unmatched) + '.')
     md.append('\n![dds](figures/dds.png)\n')
     if stats is not None:
         md.append(_profile_md(stats, profile_result, plan['profile']))
