@@ -41,6 +41,7 @@ PUSHES = {'paper': (2, 1, TABLE2_FORCES[4]), 'six_dof': (2, 1, TABLE2_FORCES[1])
 ROBOTS = ('paper', 'six_dof', 'seven_dof')
 FULL = {'free': 1.0, 'push': 1.2, 'repeats': 3, 'micro': 5000}
 QUICK = {'free': 0.15, 'push': 0.1, 'repeats': 1, 'micro': 50}
+BATCH_SIZES = (1, 5, 10, 20)  # wrench samples per joint state
 
 
 def _events(robot: str, plan: dict):
@@ -382,6 +383,125 @@ def core(robot: str, plan: dict) -> dict:
     return result
 
 
+def _batch_events(robot: str, plan: dict, size: int, lag: float) -> list:
+    """
+    Return the cell's events as runs: (joint state or None, stamps, (k, 6) wrenches).
+
+    ``size`` wrench samples per joint state (500 Hz joint states, 500 ``size`` Hz
+    wrenches); ``lag``: joint states taken that long (s) before the wrenches of their
+    stamp, as a node that lags takes them.
+    """
+    dynamics = common.dynamics(robot)
+    motion = common.cycle(robot)
+    link, segment, direction = PUSHES[robot]
+    push = surface_push(dynamics, motion, link, segment, 0.5, direction, plan['free'],
+                        duration=plan['push'], wander_deg=5.0)
+    cell = SimulatedCell(dynamics, motion, (push,), CellConfig(wrench_rate=500.0 * size))
+    # The joint states run ``lag`` past the last wrench, as they would go on.
+    events = sorted((event for event in cell.run(push.release + lag)
+                     if event[0] == 'joint_state' or event[1] < push.release),
+                    key=lambda event: event[1] - (lag if event[0] == 'joint_state' else 0.0))
+    runs, joint_state, wrenches = [], None, []
+    for event in events + [('joint_state',)]:
+        if event[0] != 'joint_state':
+            wrenches.append(event)
+            continue
+        if wrenches or joint_state is not None:
+            runs.append((joint_state, [w[1] for w in wrenches],
+                         np.array([w[2] for w in wrenches]).reshape(-1, 6)))
+        joint_state, wrenches = event, []
+    return runs
+
+
+def _batch_pass(robot: str, runs: list, batched: bool) -> dict:
+    """
+    Feed the runs, each at once (``process_batch``) or one sample at a time (``process``).
+
+    Returns per phase (as the run starts) the µs per wrench sample of each run, without
+    and with the joint state before it (``add_joint_state`` + ``settle``); runs with a
+    fault (warming up) are left out.
+    """
+    pipeline = Pipeline(common.dynamics(robot), common.pipeline_config(robot))
+    times = {(phase, part): [] for phase in ('free', 'collision')
+             for part in ('wrench', 'with_joint_state')}
+    clock = time.perf_counter_ns
+    for joint_state, stamps, wrenches in runs:
+        joint_ns = 0
+        if joint_state is not None:
+            start = clock()
+            pipeline.add_joint_state(*joint_state[1:])
+            pipeline.settle()
+            joint_ns = clock() - start
+        if not stamps:
+            continue
+        phase = 'collision' if pipeline.collision else 'free'
+        start = clock()
+        if batched:
+            results = pipeline.process_batch(stamps, wrenches)
+        else:
+            results = [pipeline.process(stamp, wrench) for stamp, wrench in zip(stamps, wrenches)]
+        elapsed = clock() - start
+        if any(result.fault for result in results):
+            continue
+        times[(phase, 'wrench')].append(elapsed / len(stamps))
+        times[(phase, 'with_joint_state')].append((elapsed + joint_ns) / len(stamps))
+    return times
+
+
+def batches(plan: dict, lag: float = 0.1) -> dict:
+    """
+    Time ``process_batch`` against ``process`` on runs of k wrench samples per joint state.
+
+    Returns {(robot, k, lag): {(mode, phase, part): statistics}}, mode ``batch`` or
+    ``process``; the two alternate pass by pass on the same events (the machine's load
+    changes between passes, not between the two sides of one).
+    """
+    result = {}
+    for robot in ROBOTS:
+        for size in BATCH_SIZES:
+            for delay in (0.0, lag):
+                runs = _batch_events(robot, plan, size, delay)
+                passes = {'batch': [], 'process': []}
+                for _ in range(plan['repeats']):
+                    for mode in passes:
+                        passes[mode].append(_batch_pass(robot, runs, mode == 'batch'))
+                result[(robot, size, delay)] = {
+                    (mode, phase, part): _stats(sum((p[(phase, part)] for p in done), []))
+                    for mode, done in passes.items() for phase in ('free', 'collision')
+                    for part in ('wrench', 'with_joint_state')}
+    return result
+
+
+def batches_markdown(timed: dict, plan: dict) -> str:
+    """Return the markdown of :func:`batches`: batch and sequential side by side."""
+    md = ['## Speed: wrench samples in batches (`Pipeline.process_batch`)\n',
+          f"Events: {plan['free']} s free motion then a {plan['push']} s push while moving, "
+          f"x{plan['repeats']} passes of each side, alternating on the same events. k wrench "
+          'samples per joint state (500 Hz joint states, 500 k Hz wrenches; 5 kHz gives '
+          'k = 10), fed as the node takes them: a run of k at once through `process_batch` '
+          '("batch") or one at a time through `process` ("process"); "on time": each '
+          'joint state before the wrenches of its period, "lagging": joint states 0.1 s '
+          'ahead of the wrenches (every sample settles at once). µs per wrench sample: the '
+          "run's time / k (median, p99 over the runs), then with the joint state before it "
+          '(`add_joint_state` + `settle`) shared over the run. Goals: ≤ 40 µs median free, '
+          '≤ 60 µs colliding.\n']
+    rows = []
+    for (robot, size, delay), stats in timed.items():
+        for phase in ('free', 'collision'):
+            cells = [common.ROBOT_LABELS[robot], size, 'lagging' if delay else 'on time',
+                     phase, stats[('batch', phase, 'wrench')]['count']]
+            for part in ('wrench', 'with_joint_state'):
+                for mode in ('batch', 'process'):
+                    entry = stats[(mode, phase, part)]
+                    cells += [common.fmt(entry['median'], 1), common.fmt(entry['p99'], 1)]
+            rows.append(cells)
+    md.append(common.md_table(
+        ['robot', 'k', 'joint states', 'phase', 'runs', 'batch median', 'batch p99',
+         'process median', 'process p99', 'batch + joint state median', 'p99',
+         'process + joint state median', 'p99'], rows))
+    return '\n'.join(md)
+
+
 # Run in a subprocess with another tree's collision_detector (the baseline) imported first:
 # its submodules then load from that tree, the benchmark's own code from this one.
 _BASELINE_SCRIPT = """
@@ -430,8 +550,8 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
                 f"moving, 1 kHz wrench / 500 Hz joint states, x{plan['repeats']}; "
                 f"{plan['micro']} random states for the compensation")
     _fig(results, micro, facts, figures / 'speed.png', settings)
-    markdown = _markdown(results, micro, profiles, plan, settings) + '\n\n' \
-        + model_sources(plan)
+    markdown = (_markdown(results, micro, profiles, plan, settings) + '\n\n'
+                + batches_markdown(batches(plan), plan) + '\n\n' + model_sources(plan))
     if before is not None:
         markdown = _side_by_side(results, before, baseline['ref']) + '\n' + markdown
     headline = _headline(results, micro)
@@ -593,3 +713,9 @@ def _markdown(results, micro, profiles, plan, settings) -> str:
                   'the push; cProfile, own time)\n')
         md.append(table)
     return '\n'.join(md)
+
+
+if __name__ == '__main__':
+    # The batch table alone: python -m bench.speed [--quick]
+    chosen = QUICK if '--quick' in sys.argv[1:] else FULL
+    print(batches_markdown(batches(chosen), chosen))

@@ -152,6 +152,39 @@ def _judged(values: list, limits: list, units: list, release_ratio: float
     return excess, calm, outside
 
 
+def judge_axes(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndarray,
+               release_ratio: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Judge wrenches (k, 6) against per-axis thresholds (k, 6) at once, as :func:`judge` does.
+
+    The same operations as :func:`judge`'s axes on each row, so the same numbers bit for
+    bit (a NaN axis is passed over there: ``fmax`` from -inf here); the q̈-error set is
+    the caller's, for the rows that ask for it (``outside``, excess in (-margin, 0]).
+
+    Parameters
+    ----------
+    compensated : numpy.ndarray
+        (k, 6) N and N m.
+    thresholds : numpy.ndarray
+        (k, 6) or (6,) thresholds the check uses, N and N m.
+    nominal : numpy.ndarray
+        (6,) nominal thresholds, the unit of the excess, N and N m.
+    release_ratio : float
+        Release band as a fraction of ``thresholds``.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        (k,) excess of the axes, (k,) inside the release band, (k,) some axis beyond its
+        nominal threshold.
+
+    """
+    magnitude = np.abs(compensated)
+    excess = np.fmax.reduce((magnitude - thresholds) / nominal, axis=1, initial=-math.inf)
+    return (excess, (magnitude / thresholds < release_ratio).all(axis=1),
+            (magnitude > nominal).any(axis=1))
+
+
 @functools.lru_cache(maxsize=None)
 def _vertex_indices(joints: int, free: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
@@ -422,6 +455,10 @@ def judge_many(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndar
         Per wrench, the excess and whether it lies inside the release band.
 
     """
+    if len(compensated) > 4:
+        # Many (a node that lags settles them in runs): numpy's calls cost less.
+        excess, calm, _ = judge_axes(compensated, thresholds, nominal, release_ratio)
+        return excess.tolist(), calm.tolist()
     units = nominal.tolist()
     # A few wrenches per joint state: the loop costs less than numpy's reductions on them.
     judged = [_judged(values, limits, units, release_ratio)

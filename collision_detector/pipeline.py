@@ -27,7 +27,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .detection import CollisionDetector, DetectionConfig, judge
+from .detection import CollisionDetector, DetectionConfig, judge, judge_axes, set_excess
 from .joint_state import JointStateConfig
 from .localization import (ContactEstimate, LeastSquaresLocalizer, LocalizationConfig,
                            ProjectionLocalizer)
@@ -214,6 +214,91 @@ class JerkBoundCheck:
                             checked=self._checked)
         self._start_period()
         return report
+
+
+class _Prepared:
+    """
+    What the regular samples of a batch need alone, computed for all of them at once.
+
+    Valid while the pipeline's predictions are the ones it was computed from
+    (:meth:`current`): a sample that :meth:`Pipeline.process` takes may reset them. The
+    bias cannot change meanwhile: only a tare changes it, and while one runs every sample
+    goes through :meth:`Pipeline.process`, so nothing is prepared before it ends.
+
+    Parameters
+    ----------
+    pipeline : Pipeline
+        The pipeline, as it is before sample ``start``.
+    times, values : numpy.ndarray
+        (k,) stamps (s) and (k, 6) wrenches (N, N m) of the batch.
+    regular : numpy.ndarray
+        (k,) the samples without an input fault, within range.
+    start : int
+        The first sample to prepare.
+
+    Attributes
+    ----------
+    rows : list
+        Per sample of the batch, its row in the arrays below (-1: not prepared).
+    reasons : list
+        Per row, None or why the robot's state is unknown at its stamp.
+    compensated, thresholds : numpy.ndarray
+        (m, 6) measured - predicted - bias and the widened thresholds, N and N m.
+    excess, calm, ask_set : list
+        Per row, the axes' excess and calm (:func:`~.detection.judge`) and whether the
+        q̈-error set must be asked.
+    due : list
+        Per row, whether its stamp is settled at once (joint states already past it).
+    settled : tuple or None
+        :meth:`SettledStage.judge` of the due rows, in order of stamp.
+    settled_rows : dict
+        Sample index to its row in ``settled``.
+
+    """
+
+    def __init__(self, pipeline: 'Pipeline', times: np.ndarray, values: np.ndarray,
+                 regular: np.ndarray, start: int):
+        predictor, config = pipeline.predictor, pipeline.config
+        self.version = predictor.version
+        if regular[start:].all():
+            # The usual case: views, and sample i at row i - start.
+            indices = np.arange(start, len(times))
+            self.rows = range(-start, len(times) - start)
+            stamps, wrenches = times[start:], values[start:]
+        else:
+            indices = np.flatnonzero(regular[start:]) + start
+            rows = np.full(len(times), -1)
+            rows[indices] = np.arange(len(indices))
+            self.rows = rows.tolist()
+            stamps, wrenches = times[indices], values[indices]
+        self.reasons, load, widening = predictor.immediate_many(stamps)
+        nominal = pipeline._thresholds
+        release_ratio = config.detection.release_ratio
+        self.compensated = wrenches - load - pipeline.bias
+        self.thresholds = nominal + widening
+        excess, calm, outside = judge_axes(self.compensated, self.thresholds, nominal,
+                                           release_ratio)
+        margin = config.detection.set_margin
+        self.ask_set = (outside & (-margin < excess) & (excess <= 0.0)).tolist()
+        self.excess, self.calm = excess.tolist(), calm.tolist()
+        due = stamps <= predictor.settled_until
+        self.due = due.tolist()
+        self.settled, self.settled_rows = None, {}
+        if any(self.reasons):
+            due &= np.array([reason is None for reason in self.reasons], dtype=bool)
+        if due.any():
+            # The samples due at once, in order of stamp (a stray stamped before the one
+            # before it goes through process: it is a fault there).
+            times_due = stamps[due]
+            newest = np.maximum.accumulate(times_due)
+            ahead = np.flatnonzero(due)[times_due > np.concatenate(((-math.inf,), newest[:-1]))]
+            self.settled = pipeline.settled.judge(stamps[ahead].tolist(), wrenches[ahead],
+                                                  pipeline.bias, nominal, release_ratio)
+            self.settled_rows = dict(zip(indices[ahead].tolist(), range(len(ahead))))
+
+    def current(self, pipeline: 'Pipeline') -> bool:
+        """Whether the predictions are still the ones prepared from."""
+        return self.version == pipeline.predictor.version
 
 
 class Pipeline:
@@ -440,6 +525,13 @@ class Pipeline:
         may group any run of samples that no other call (a joint state, :meth:`settle`,
         a payload or tare request) separates.
 
+        What each sample needs alone is computed for the run at once in numpy (the input
+        checks, the immediate predictions, compensated wrenches, widened thresholds, the
+        per-axis excess, and the settled compensation of the samples the joint states
+        already cover, as when the node lags); a Python loop over those arrays keeps the
+        sequential parts in order (stamps, the detector, the localizer). The rare samples
+        go through :meth:`process` itself: a fault, a saturated reading, a tare running.
+
         Parameters
         ----------
         stamps : sequence of float
@@ -454,12 +546,100 @@ class Pipeline:
         list of SampleResult
             One per sample, in order.
 
+        Raises
+        ------
+        ValueError
+            When the shapes do not say k samples (the samples themselves are never an
+            error: a bad one gets its fault as from :meth:`process`).
+
         """
-        stamps = np.asarray(stamps, dtype=float).tolist()
+        times = np.asarray(stamps, dtype=float)
+        values = np.asarray(wrenches, dtype=float)
+        count = len(times)
         if frame_ids is None:
-            frame_ids = ('',) * len(stamps)
-        return [self.process(stamp, wrench, frame_id)
-                for stamp, wrench, frame_id in zip(stamps, wrenches, frame_ids)]
+            frame_ids = ('',) * count
+        if times.shape != (count,) or values.shape != (count, 6) or len(frame_ids) != count:
+            raise ValueError(f'{times.shape} stamps, {values.shape} wrenches and '
+                             f'{len(frame_ids)} frames are not k, (k, 6) and k')
+        if count == 1:
+            # Numpy's calls on one sample cost more than process's plain Python.
+            return [self.process(float(times[0]), values[0], frame_ids[0])]
+        regular = self._regular(times, values, frame_ids)
+        results = []
+        prepared = None
+        settled_until = -math.inf  # s; newest stamp settled here, not through process
+        for i, stamp in enumerate(times.tolist()):
+            result = None
+            if regular[i] and stamp > self._last_stamp and not self.tare.running:
+                if prepared is None or not prepared.current(self):
+                    prepared = _Prepared(self, times, values, regular, i)
+                result = self._judge_prepared(prepared, i, stamp, values[i])
+            if result is None:
+                result = self.process(stamp, values[i], frame_ids[i])
+            elif result.settled:
+                settled_until = stamp
+            results.append(result)
+        # Where process would have dropped them, one settled sample at a time.
+        self.predictor.forget_settled_before(settled_until)
+        return results
+
+    def _regular(self, times: np.ndarray, values: np.ndarray, frame_ids: Sequence[str]
+                 ) -> np.ndarray:
+        """(k,) the readings without an input fault and within range (as process checks)."""
+        config = self.config
+        with np.errstate(over='ignore'):  # a sum beyond the floats is what is looked for
+            # The sum row by row, as _input_fault sums one reading.
+            regular = np.isfinite(np.add.reduce(values, axis=1))
+        regular &= np.isfinite(times) & (times > 0.0)
+        if config.sensor_frame_id:
+            regular &= np.array([frame == config.sensor_frame_id for frame in frame_ids])
+        if config.saturation is not None:
+            regular &= ~(np.abs(values) >= config.saturation).any(axis=1)
+        return regular
+
+    def _judge_prepared(self, prepared: '_Prepared', i: int, stamp: float,
+                        wrench: np.ndarray) -> Optional[SampleResult]:
+        """
+        Judge sample ``i`` as :meth:`process` would, from the numbers prepared for it.
+
+        The caller has checked what comes before (its input, that its stamp advances, no
+        tare running); None when :meth:`process` must take it after all (nothing changed).
+        """
+        row = prepared.rows[i]
+        reason = prepared.reasons[row]
+        if reason is not None:
+            self._jumped_back = 0
+            return self._unknown(stamp, reason)
+        settled_row = None
+        if prepared.due[row]:
+            settled_row = prepared.settled_rows.get(i)
+            if settled_row is None or self.settled.waiting:
+                return None
+        self._jumped_back = 0
+        self._last_stamp = stamp
+        excess, calm = prepared.excess[row], prepared.calm[row]
+        nominal = self._thresholds
+        compensated = prepared.compensated[row]
+        if prepared.ask_set[row]:
+            found = self.predictor.error_set(stamp, nominal)
+            if found is not None:
+                beyond = set_excess(compensated, nominal, found)
+                if beyond > excess:
+                    excess = beyond
+        was_active = self.detector.active
+        self.settled.add(stamp, wrench)
+        if settled_row is None:
+            settled = self.settled.run(self.bias, nominal, self.config.detection.release_ratio)
+        else:
+            settled = self.settled.feed(prepared.settled, settled_row)
+        active = self.detector.update(stamp, excess, calm)
+        if not active:
+            self.settled.end_contact()
+        self._settled_for_tare.clear()
+        return SampleResult(stamp=stamp, collision=active, compensated=compensated,
+                            thresholds=prepared.thresholds[row],
+                            contact=self.settled.contact() if active else None,
+                            onset=active and not was_active, settled=settled)
 
     def _stamp_fault(self, stamp: float) -> Optional[str]:
         """

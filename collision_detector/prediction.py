@@ -109,6 +109,10 @@ _DRIFT_FLOOR = 1e-4
 _POSITION_STEP = 1e-6
 
 
+def _stamp_of(prediction: Prediction) -> float:
+    return prediction.stamp
+
+
 def _bound_parts(state: KinematicState) -> Tuple[np.ndarray, Optional[np.ndarray]]:
     """
     Split a state's q̈ bound u (rad/s², per joint) into its motion part and its noise's 1σ.
@@ -328,6 +332,12 @@ class LoadPredictor:
                 return prediction if prediction.stamp == stamp else None
         return None
 
+    def _not_yet(self) -> str:
+        """Say why there is no immediate prediction yet (fewer than two)."""
+        if len(self._joints.stamps):
+            return 'joint-state history warming up (q̈ not yet bounded)'
+        return 'no joint states yet'
+
     def immediate(self, stamp: float):
         """
         Predicted load and widening at a wrench stamp from the newest joint states.
@@ -340,9 +350,7 @@ class LoadPredictor:
         """
         immediate = self._immediate
         if len(immediate) < 2:
-            if len(self._joints.stamps):
-                return None, 'joint-state history warming up (q̈ not yet bounded)'
-            return None, 'no joint states yet'
+            return None, self._not_yet()
         joints = self._joints
         age = stamp - joints.latest_stamp
         if age > joints.config.timeout:
@@ -358,6 +366,101 @@ class LoadPredictor:
         while k > 1 and immediate[k - 1].stamp > stamp:
             k -= 1
         return self._between(immediate[k - 1], immediate[k], stamp)
+
+    def immediate_many(self, stamps: np.ndarray) -> Tuple[list, np.ndarray, np.ndarray]:
+        """
+        :meth:`immediate` at many wrench stamps at once, row by row the same numbers.
+
+        Parameters
+        ----------
+        stamps : numpy.ndarray
+            (m,) finite wrench stamps, s, in any order.
+
+        Returns
+        -------
+        (list, numpy.ndarray, numpy.ndarray)
+            Per stamp None, or why the robot's state is unknown there; (m, 6) loads and
+            (m, 6) widenings (the rows of unknown stamps are meaningless).
+
+        """
+        count = len(stamps)
+        immediate, joints = self._immediate, self._joints
+        if len(immediate) < 2:
+            return [self._not_yet()] * count, np.zeros((count, 6)), np.zeros((count, 6))
+        newest = immediate[-1]
+        earliest, latest = stamps.min(), stamps.max()
+        if not latest - joints.latest_stamp > joints.config.timeout:
+            # The usual cases: all past the newest joint state, or all between two (a
+            # node that lags).
+            if earliest > newest.stamp:
+                return [None] * count, *self._held_many(newest, stamps - newest.stamp)
+            if earliest >= immediate[0].stamp and latest <= newest.stamp:
+                return [None] * count, *self._between_immediate(stamps)
+        load, widening = np.zeros((count, 6)), np.zeros((count, 6))
+        ages = stamps - joints.latest_stamp
+        stale = ages > joints.config.timeout
+        held = (stamps > newest.stamp) & ~stale
+        older = (stamps < immediate[0].stamp) & ~(stale | held)
+        reasons = [None] * count
+        for k in np.flatnonzero(stale | older).tolist():
+            reasons[k] = (f'joint states are {ages[k] * 1e3:.1f} ms older than the wrench'
+                          if stale[k] else 'wrench is older than the buffered joint states')
+        if held.any():
+            load[held], widening[held] = self._held_many(newest, stamps[held] - newest.stamp)
+        between = ~(stale | held | older)
+        if between.any():
+            load[between], widening[between] = self._between_immediate(stamps[between])
+        return reasons, load, widening
+
+    def _held_many(self, prediction: Prediction, ages: np.ndarray
+                   ) -> Tuple[np.ndarray, np.ndarray]:
+        """:meth:`_held_load` at (m,) ages (s): (m, 6) loads and widenings."""
+        path = prediction.path
+        if path is None:
+            path = prediction.path = self._path(prediction)
+        jerk = self.config.max_jerk
+        powers = np.empty((len(ages), 1, 4))
+        powers[:, 0, 0] = 1.0
+        powers[:, 0, 1] = ages
+        powers[:, 0, 2] = ages * ages
+        powers[:, 0, 3] = jerk * ages
+        # One vector-matrix product per age, stacked: numpy makes each the very product
+        # _held_load makes (a matrix product of all the rows at once rounds differently).
+        both = np.matmul(powers, path)[:, 0]
+        oldest = float(ages.max())
+        if 0.5 * jerk * oldest * oldest > _DRIFT_FLOOR:  # as for each age: it grows with it
+            drifting = 0.5 * jerk * ages * ages > _DRIFT_FLOOR
+            both[drifting, 6:] += self._drift(prediction, ages[drifting, None])
+        return both[:, :6], both[:, 6:]
+
+    def _between_immediate(self, stamps: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        :meth:`immediate`'s interpolation at (m,) stamps within the immediate predictions.
+
+        Each between the last prediction at or before it and the next (the last two at
+        the newest stamp), as :meth:`_between` does, whose numbers it makes row by row.
+        """
+        immediate = self._immediate
+        last = len(immediate) - 1
+        first = max(bisect.bisect_right(immediate, stamps.min(), key=_stamp_of) - 1, 0)
+        stop = min(bisect.bisect_right(immediate, stamps.max(), key=_stamp_of), last) + 1
+        around = [immediate[j] for j in range(first, stop)]
+        times = np.array([p.stamp for p in around])
+        after = np.minimum(times.searchsorted(stamps, side='right') + first, last) - first
+        before = after - 1
+        loads = np.array([p.load for p in around])
+        widenings = np.array([p.widening for p in around])
+        weight = ((stamps - times[before]) / (times[after] - times[before]))[:, None]
+        load = loads[before] + weight * (loads[after] - loads[before])
+        widening = widenings[before] + weight * (widenings[after] - widenings[before])
+        changes = self._current_changes()
+        if changes:
+            # Stamped before a payload change (rare): as _between corrects them.
+            latest_change = max(changed for changed, _ in changes)
+            for k in np.flatnonzero(stamps <= latest_change).tolist():
+                load[k], widening[k] = self._between(around[before[k]], around[after[k]],
+                                                     float(stamps[k]))
+        return load, widening
 
     def error_set(self, stamp: float, nominal: np.ndarray) -> Optional[ErrorSet]:
         """
@@ -432,9 +535,12 @@ class LoadPredictor:
         path[3, 6:] = prediction.growth
         return path
 
-    def _drift(self, prediction: Prediction, age: float) -> np.ndarray:
+    def _drift(self, prediction: Prediction, age) -> np.ndarray:
         """
         Bound on what holding q̈ for ``age`` (s) misses on the load through q̇ and q, N, N m.
+
+        ``age`` a float gives (6,); a column (m, 1) of ages gives (m, 6), row by row the
+        same numbers.
 
         With |jerk| <= J the held q̈ is off by at most J a (in the path's widening), q̇ by
         J a² / 2 and q by J a³ / 6; each times the load's sensitivity to it. The last two
@@ -470,9 +576,8 @@ class LoadPredictor:
         Settled loads and widenings at ascending wrench stamps.
 
         Each is interpolated between the last settled prediction at or before it and the
-        next (or the last two, for the newest stamps). The stamps between the same two
-        predictions (all of one joint-state period) are interpolated together. The
-        predictions they need stay buffered
+        next (or the last two, for the newest stamps), all in one go, each row the numbers
+        it would get alone. The predictions they need stay buffered
         (:meth:`settled_poses` is asked next).
 
         Returns
@@ -485,8 +590,7 @@ class LoadPredictor:
         settled = self._settled
         if len(settled) < 2:
             return None
-        while len(settled) > 2 and settled[1].stamp <= stamps[0]:
-            settled.popleft()
+        self.forget_settled_before(stamps[0])
         count, last = len(stamps), len(settled) - 1
         low, high = settled[0].stamp, settled[last].stamp
         if stamps[-1] < low or stamps[0] > high:
@@ -496,25 +600,37 @@ class LoadPredictor:
         if stamps[0] >= before.stamp:
             # All between the last two (the stamps of one joint-state period: the usual case).
             return (times <= after.stamp, *self._between_many(before, after, times))
-        inside = np.zeros(count, dtype=bool)
+        inside = (times >= low) & (times <= high)
+        if not inside.any():
+            return None
+        # From the last prediction at or before each stamp (the last two for the newest
+        # stamps), all the stamps at once.
+        stop = min(bisect.bisect_right(settled, stamps[-1], key=_stamp_of), last) + 1
+        around = [settled[j] for j in range(stop)]
+        nodes = np.array([p.stamp for p in around])
+        first = np.minimum(nodes.searchsorted(times[inside], side='right'), last) - 1
+        loads = np.array([p.load for p in around])
+        widenings = np.array([p.widening for p in around])
+        weight = ((times[inside] - nodes[first]) / (nodes[first + 1] - nodes[first]))[:, None]
         load, widening = np.empty((count, 6)), np.empty((count, 6))
-        i = j = 0
-        while i < count:
-            stamp = stamps[i]
-            if not low <= stamp <= high:
-                i += 1
-                continue
-            # From the last prediction at or before the stamp (the last two for the newest
-            # stamps), and every stamp before the next one.
-            while j < last - 1 and settled[j + 1].stamp <= stamp:
-                j += 1
-            before, after = settled[j], settled[j + 1]
-            end = (bisect.bisect_right if j == last - 1 else bisect.bisect_left)(
-                stamps, after.stamp, i + 1)
-            inside[i:end] = True
-            load[i:end], widening[i:end] = self._between_many(before, after, times[i:end])
-            i = end
-        return (inside, load, widening) if inside.any() else None
+        load[inside] = loads[first] + weight * (loads[first + 1] - loads[first])
+        widening[inside] = widenings[first] + weight * (widenings[first + 1] - widenings[first])
+        changes = self._current_changes()
+        if changes:
+            # Stamped before a payload change (rare): as _between_many corrects them.
+            latest_change = max(changed for changed, _ in changes)
+            for k, j in zip(np.flatnonzero(inside).tolist(), first.tolist()):
+                if times[k] <= latest_change:
+                    one_load, one_widening = self._between_many(around[j], around[j + 1],
+                                                                times[k:k + 1])
+                    load[k], widening[k] = one_load[0], one_widening[0]
+        return inside, load, widening
+
+    def forget_settled_before(self, stamp: float):
+        """Drop the settled predictions no wrench stamped at or after ``stamp`` (s) needs."""
+        settled = self._settled
+        while len(settled) > 2 and settled[1].stamp <= stamp:
+            settled.popleft()
 
     def _between_many(self, before: Prediction, after: Prediction, times: np.ndarray
                       ) -> Tuple[np.ndarray, np.ndarray]:

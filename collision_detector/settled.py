@@ -10,7 +10,7 @@ little later instead of never), and feed the localizer: it sees only settled sam
 from collections import deque
 from dataclasses import replace
 import math
-from typing import Callable, Optional, Tuple
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -67,6 +67,11 @@ class SettledStage:
         """Queue a sample (s; (6,) measured N, N m) for its settled judgement."""
         self._pending.append((stamp, wrench))
 
+    @property
+    def waiting(self) -> int:
+        """Return how many samples wait for their settled judgement."""
+        return len(self._pending)
+
     def run(self, bias: np.ndarray, thresholds: np.ndarray, release_ratio: float
             ) -> Tuple[Tuple[float, np.ndarray], ...]:
         """
@@ -79,30 +84,78 @@ class SettledStage:
             oldest first: what ``~/compensated_wrench`` publishes.
 
         """
-        predictor, pending = self._predictor, self._pending
-        until = predictor.settled_until
+        pending = self._pending
+        until = self._predictor.settled_until
         if not pending or pending[0][0] > until:
             return ()
         batch = []
         while pending and pending[0][0] <= until:
             batch.append(pending.popleft())
         stamps, wrenches = zip(*batch)
-        found = predictor.settled_many(stamps)
+        judged = self.judge(stamps, np.array(wrenches), bias, thresholds, release_ratio)
+        return () if judged is None else self._feed(judged, range(len(stamps)))
+
+    def judge(self, stamps: Sequence[float], wrenches: np.ndarray, bias: np.ndarray,
+              thresholds: np.ndarray, release_ratio: float) -> Optional[tuple]:
+        """
+        Compensate and judge samples against their settled predictions, all at once.
+
+        The numbers only (nothing is queued, fed or decided); each row does not depend on
+        the others, so samples judged ahead together get what they would one at a time.
+
+        Parameters
+        ----------
+        stamps : sequence of float
+            (k,) ascending stamps, s, at most :attr:`LoadPredictor.settled_until`.
+        wrenches : numpy.ndarray
+            (k, 6) measured wrenches, N and N m.
+        bias : numpy.ndarray
+            (6,) sensor bias, N and N m.
+        thresholds : numpy.ndarray
+            (6,) nominal thresholds, N and N m.
+        release_ratio : float
+            Release band as a fraction of the thresholds.
+
+        Returns
+        -------
+        tuple or None
+            (stamps, (k,) inside the settled predictions, (k, 6) compensated [N, N m],
+            (k, 6) widenings [N, N m], (k,) excesses, (k,) calm) for :meth:`feed`; None
+            when no stamp is inside.
+
+        """
+        found = self._predictor.settled_many(stamps)
         if found is None:
-            return ()
+            return None
         # Numpy over the samples that settled together (as many as wrench samples come
         # per joint state), Python only for the sequential parts.
         inside, load, widening = found
-        compensated = np.array(wrenches) - load - bias
-        widened = thresholds + widening
-        excesses, calms = judge_many(compensated, widened, thresholds, release_ratio)
-        detector, localizer, listener = self._detector, self.localizer, self.listener
+        compensated = wrenches - load - bias
+        excesses, calms = judge_many(compensated, thresholds + widening, thresholds,
+                                     release_ratio)
+        return stamps, inside, compensated, widening, excesses, calms
+
+    def feed(self, judged: Optional[tuple], row: int) -> Tuple[Tuple[float, np.ndarray], ...]:
+        """
+        As :meth:`run` for the newest queued sample, judged ahead by :meth:`judge`.
+
+        For a sample due at once (joint states already past it) and alone in the queue:
+        it leaves the queue and row ``row`` of ``judged`` is fed as :meth:`run` would.
+        """
+        self._pending.popleft()
+        return () if judged is None else self._feed(judged, (row,))
+
+    def _feed(self, judged: tuple, rows) -> Tuple[Tuple[float, np.ndarray], ...]:
+        """Feed the detector and the localizer the judged samples' ``rows``, in order."""
+        stamps, inside, compensated, widening, excesses, calms = judged
+        predictor, detector = self._predictor, self._detector
+        localizer, listener = self.localizer, self.listener
         added = None
         published = []
-        for k, stamp in enumerate(stamps):
+        for k in rows:
             if not inside[k]:
                 continue
-            row, excess = compensated[k], excesses[k]
+            stamp, row, excess = stamps[k], compensated[k], excesses[k]
             published.append((stamp, row))
             if listener is not None:
                 listener(stamp, row, widening[k])

@@ -91,11 +91,11 @@ def _inject_faults(events, rng):
     """Put every kind of bad reading and stamp into a copy of the stream."""
     events = list(events)
     indices = _wrench_indices(events)
-    picks = rng.choice(indices[len(indices) // 10:-10], size=60, replace=False)
+    picks = rng.choice(indices[len(indices) // 10:-10], size=66, replace=False)
     for number, i in enumerate(sorted(picks)):
         _, stamp, wrench, frame = events[i]
         wrench = wrench.copy()
-        kind = number % 10
+        kind = number % 11
         if kind == 0:
             wrench[rng.integers(6)] = math.nan
         elif kind == 1:
@@ -114,9 +114,24 @@ def _inject_faults(events, rng):
             stamp += 1.0  # far ahead of the joint states
         elif kind == 8:
             wrench[rng.integers(6)] = 900.0  # beyond the sensor's range
-        else:
+        elif kind == 9:
             wrench[:3] += 600.0
+        else:
+            wrench[:] = (1e308, 1e308, -1e308, -1e308, 1e308, -1e308)  # the sum overflows
         events[i] = ('wrench', stamp, wrench, frame)
+    return events
+
+
+def _strays(events, start, count, back=0.2):
+    """Put ``count`` samples stamped ``back`` s early between the samples after ``start``."""
+    events = list(events)
+    at = next(i for i, event in enumerate(events) if event[0] == 'wrench' and event[1] > start)
+    for _ in range(count):
+        while events[at][0] != 'wrench':
+            at += 1
+        _, stamp, wrench, frame = events[at]
+        events.insert(at + 1, ('wrench', stamp - back, wrench, frame))
+        at += 2
     return events
 
 
@@ -196,13 +211,28 @@ def _assert_same(ours, theirs, where=''):
         assert type(ours) is type(theirs) and ours == theirs, f'{where}: {ours!r} != {theirs!r}'
 
 
-def _check(robot, events, config, seeds=(0, 1), largest=30):
-    """Run the stream both ways (one random split per seed); return the sequential run."""
+def _check(robot, events, config, seeds=(0, 1), largest=30, most_batched=0.9):
+    """
+    Run the stream both ways (one random split per seed); return the sequential run.
+
+    Also that the batches judge at least ``most_batched`` of their samples themselves
+    (the rest through ``process``): the comparison is the batch path's, not process's.
+    """
     sequential = Pipeline(_dynamics(robot), config)
     expected = _sequential(sequential, events)
     for seed in seeds:
         batched = Pipeline(_dynamics(robot), config)
+        alone = []
+        single = batched.process
+
+        def counted(*args):
+            alone.append(args[0])
+            return single(*args)
+
+        batched.process = counted
         got = _batched(batched, events, np.random.default_rng(seed), largest)
+        judged = sum(1 for event in events if event[0] == 'wrench')
+        assert len(alone) <= (1.0 - most_batched) * judged, (len(alone), judged)
         assert len(got) == len(expected)
         for k, (ours, theirs) in enumerate(zip(got, expected)):
             assert ours[0] == theirs[0]
@@ -247,6 +277,7 @@ def test_long_runs_between_slow_joint_states_give_the_same_results():
            _config('six_dof'), largest=30)
 
 
+@pytest.mark.filterwarnings('ignore:overflow encountered in reduce')
 @pytest.mark.parametrize('robot', ('paper', 'seven_dof'))
 def test_faults_and_saturation_give_the_same_results(robot):
     rng = np.random.default_rng(7)
@@ -260,10 +291,15 @@ def test_faults_and_saturation_give_the_same_results(robot):
 
 def test_time_looping_back_and_a_gap_in_the_joint_states_give_the_same_results():
     # Twelve samples from the start after 0.4 s (the first ten strays, then a reset); a
-    # gap in the joint states makes them stale, then warming up again.
+    # gap in the joint states makes them stale, then warming up again. Strays between
+    # the samples, judged and stale ones: each good sample restarts their count, so
+    # twelve of them never reset.
     events = _time_loop(_stream('paper', 0.9, gap=(0.55, 0.65)), 0.4, 12)
-    faults, _ = _kinds(_check('paper', events, _config('paper')))
-    assert any('before the last' in fault for fault in faults)
+    events = _strays(_strays(events, 0.3, 12), 0.61, 12)
+    results = _check('paper', events, _config('paper'))
+    faults = [result.fault for result in results if result.fault]
+    assert sum('(1 in a row' in fault for fault in faults) >= 24
+    assert any('(9 in a row' in fault for fault in faults)
     assert any('older than the wrench' in fault for fault in faults)
 
 
@@ -275,7 +311,7 @@ def test_tares_and_a_payload_change_give_the_same_results(robot):
                      tares=(0.1, 0.38, 0.5))
     sequential = Pipeline(_dynamics(robot), _config(robot))
     outcomes = [answer for kind, answer in _sequential(sequential, events) if kind == 'tare']
-    results = _check(robot, events, _config(robot, tare_samples=50))
+    results = _check(robot, events, _config(robot, tare_samples=50), most_batched=0.8)
     tares = [result.tare for result in results if result.tare is not None]
     assert len(tares) >= 2 and tares[0][0]  # the first one finished
     assert not outcomes[0] and outcomes[-1] == 'a collision is active'
