@@ -11,8 +11,9 @@ every tare's outcome are compared::
     python -m bench.equality --baseline 95c9c1e [--quick] [--batch]
 
 With ``--batch`` this tree takes each run of wrench samples between two other calls in
-random batches (1 to 30 samples) through :meth:`Pipeline.process_batch`, the baseline one
-sample at a time through :meth:`Pipeline.process`: the batches must change nothing.
+random batches (1 to 30 samples) through :meth:`Pipeline.process_batch`, all of them in
+numpy (``batched_from`` 1), the baseline one sample at a time through
+:meth:`Pipeline.process`: the batches must change nothing.
 
 The scenarios: the 3-, 6- and 7-DOF robots with both localizers and pushes while moving;
 positions only; 100 and 250 Hz joint states; wrenches delivered late (behind the joint
@@ -20,7 +21,7 @@ states); a payload change during the motion; a tare during the motion.
 """
 
 import argparse
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 import pickle
 import subprocess
@@ -97,7 +98,10 @@ def replay(robot: str, method: str, stream: list, batch_seed: Optional[int] = No
     """
     from collision_detector.model.description import RigidBody
     from collision_detector.pipeline import Pipeline
-    pipeline = Pipeline(common.dynamics(robot), common.pipeline_config(robot, method))
+    config = common.pipeline_config(robot, method)
+    if batch_seed is not None:
+        config = replace(config, batched_from=1)  # every batch in numpy, however short
+    pipeline = Pipeline(common.dynamics(robot), config)
     answers = []
     rng = None if batch_seed is None else np.random.default_rng(batch_seed)
     run = []

@@ -159,7 +159,8 @@ def judge_axes(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndar
 
     The same operations as :func:`judge`'s axes on each row, so the same numbers bit for
     bit (a NaN axis is passed over there: ``fmax`` from -inf here); the q̈-error set is
-    the caller's, for the rows that ask for it (``outside``, excess in (-margin, 0]).
+    the caller's, for the rows that ask for it (some magnitude beyond its nominal
+    threshold, excess in (-margin, 0]).
 
     Parameters
     ----------
@@ -175,14 +176,13 @@ def judge_axes(compensated: np.ndarray, thresholds: np.ndarray, nominal: np.ndar
     Returns
     -------
     (numpy.ndarray, numpy.ndarray, numpy.ndarray)
-        (k,) excess of the axes, (k,) inside the release band, (k,) some axis beyond its
-        nominal threshold.
+        (k,) excess of the axes, (k,) inside the release band, (k, 6) the magnitudes
+        |compensated|.
 
     """
     magnitude = np.abs(compensated)
     excess = np.fmax.reduce((magnitude - thresholds) / nominal, axis=1, initial=-math.inf)
-    return (excess, (magnitude / thresholds < release_ratio).all(axis=1),
-            (magnitude > nominal).any(axis=1))
+    return excess, (magnitude / thresholds < release_ratio).all(axis=1), magnitude
 
 
 @functools.lru_cache(maxsize=None)

@@ -69,6 +69,11 @@ class PipelineConfig:
         reset the buffers; fewer are strays (a second publisher, a bag played on the
         side), each refused as a fault. Ten: 10 ms at 1 kHz, a delay a loop's restart
         does not notice, far more strays in a row than a second source interleaves.
+    batched_from : int
+        :meth:`Pipeline.process_batch` judges runs of at least this many samples in numpy,
+        shorter ones one by one through :meth:`Pipeline.process`. Five: below, a batch's
+        numpy calls cost about what process's plain Python does (bench/speed.py's batch
+        table); the results are the same either way.
 
     """
 
@@ -82,6 +87,7 @@ class PipelineConfig:
     tare_samples: int = 100
     max_pending: int = 200
     jump_back_samples: int = 10
+    batched_from: int = 5
 
 
 @dataclass(frozen=True)
@@ -231,7 +237,7 @@ class _Prepared:
         The pipeline, as it is before sample ``start``.
     times, values : numpy.ndarray
         (k,) stamps (s) and (k, 6) wrenches (N, N m) of the batch.
-    regular : numpy.ndarray
+    regular : list of bool
         (k,) the samples without an input fault, within range.
     start : int
         The first sample to prepare.
@@ -257,10 +263,10 @@ class _Prepared:
     """
 
     def __init__(self, pipeline: 'Pipeline', times: np.ndarray, values: np.ndarray,
-                 regular: np.ndarray, start: int):
+                 regular: list, start: int):
         predictor, config = pipeline.predictor, pipeline.config
         self.version = predictor.version
-        if regular[start:].all():
+        if all(regular[start:]):
             # The usual case: views, and sample i at row i - start.
             indices = np.arange(start, len(times))
             self.rows = range(-start, len(times) - start)
@@ -276,24 +282,39 @@ class _Prepared:
         release_ratio = config.detection.release_ratio
         self.compensated = wrenches - load - pipeline.bias
         self.thresholds = nominal + widening
-        excess, calm, outside = judge_axes(self.compensated, self.thresholds, nominal,
-                                           release_ratio)
-        margin = config.detection.set_margin
-        self.ask_set = (outside & (-margin < excess) & (excess <= 0.0)).tolist()
+        excess, calm, magnitude = judge_axes(self.compensated, self.thresholds, nominal,
+                                             release_ratio)
         self.excess, self.calm = excess.tolist(), calm.tolist()
-        due = stamps <= predictor.settled_until
-        self.due = due.tolist()
+        margin = config.detection.set_margin
+        # Mostly none asks (free motion lies further inside): then two calls, not five.
+        self.ask_set = [False] * len(stamps)
+        if (excess > -margin).any():
+            self.ask_set = ((magnitude > nominal).any(axis=1) & (-margin < excess)
+                            & (excess <= 0.0)).tolist()
+        until = predictor.settled_until
+        self.due = [False] * len(stamps)
         self.settled, self.settled_rows = None, {}
+        if stamps.min() <= until:
+            self._judge_settled(pipeline, stamps, wrenches, indices, stamps <= until)
+
+    def _judge_settled(self, pipeline: 'Pipeline', stamps: np.ndarray, wrenches: np.ndarray,
+                       indices: np.ndarray, due: np.ndarray):
+        """Judge ahead the rows ``due`` at once (the joint states are past them)."""
+        self.due = due.tolist()
         if any(self.reasons):
             due &= np.array([reason is None for reason in self.reasons], dtype=bool)
-        if due.any():
-            # The samples due at once, in order of stamp (a stray stamped before the one
-            # before it goes through process: it is a fault there).
-            times_due = stamps[due]
+        ahead = np.flatnonzero(due)
+        times_due = stamps[ahead]
+        if not (times_due[1:] > times_due[:-1]).all():
+            # In order of stamp: a stray stamped before the one before it goes through
+            # process (a fault there), the rest as if it were not there.
             newest = np.maximum.accumulate(times_due)
-            ahead = np.flatnonzero(due)[times_due > np.concatenate(((-math.inf,), newest[:-1]))]
-            self.settled = pipeline.settled.judge(stamps[ahead].tolist(), wrenches[ahead],
-                                                  pipeline.bias, nominal, release_ratio)
+            later = times_due > np.concatenate(((-math.inf,), newest[:-1]))
+            ahead, times_due = ahead[later], times_due[later]
+        if len(ahead):
+            self.settled = pipeline.settled.judge(
+                times_due.tolist(), wrenches[ahead], pipeline.bias, pipeline._thresholds,
+                pipeline.config.detection.release_ratio)
             self.settled_rows = dict(zip(indices[ahead].tolist(), range(len(ahead))))
 
     def current(self, pipeline: 'Pipeline') -> bool:
@@ -530,7 +551,8 @@ class Pipeline:
         per-axis excess, and the settled compensation of the samples the joint states
         already cover, as when the node lags); a Python loop over those arrays keeps the
         sequential parts in order (stamps, the detector, the localizer). The rare samples
-        go through :meth:`process` itself: a fault, a saturated reading, a tare running.
+        go through :meth:`process` itself: a fault, a saturated reading, a tare running;
+        so do runs shorter than :attr:`PipelineConfig.batched_from`.
 
         Parameters
         ----------
@@ -561,21 +583,26 @@ class Pipeline:
         if times.shape != (count,) or values.shape != (count, 6) or len(frame_ids) != count:
             raise ValueError(f'{times.shape} stamps, {values.shape} wrenches and '
                              f'{len(frame_ids)} frames are not k, (k, 6) and k')
-        if count == 1:
-            # Numpy's calls on one sample cost more than process's plain Python.
-            return [self.process(float(times[0]), values[0], frame_ids[0])]
-        regular = self._regular(times, values, frame_ids)
+        if count < self.config.batched_from:
+            return [self.process(stamp, wrench, frame_id)
+                    for stamp, wrench, frame_id in zip(times.tolist(), values, frame_ids)]
+        regular = self._regular(times, values, frame_ids).tolist()
         results = []
         prepared = None
         settled_until = -math.inf  # s; newest stamp settled here, not through process
+        # A tare starts only between two calls; one running can end only in process.
+        tare_running = self.tare.running
         for i, stamp in enumerate(times.tolist()):
             result = None
-            if regular[i] and stamp > self._last_stamp and not self.tare.running:
-                if prepared is None or not prepared.current(self):
+            if regular[i] and not tare_running and stamp > self._last_stamp:
+                if prepared is None:
                     prepared = _Prepared(self, times, values, regular, i)
                 result = self._judge_prepared(prepared, i, stamp, values[i])
             if result is None:
                 result = self.process(stamp, values[i], frame_ids[i])
+                tare_running = self.tare.running
+                if prepared is not None and not prepared.current(self):
+                    prepared = None  # a reset: the next sample prepares again
             elif result.settled:
                 settled_until = stamp
             results.append(result)
@@ -587,10 +614,8 @@ class Pipeline:
                  ) -> np.ndarray:
         """(k,) the readings without an input fault and within range (as process checks)."""
         config = self.config
-        with np.errstate(over='ignore'):  # a sum beyond the floats is what is looked for
-            # The sum row by row, as _input_fault sums one reading.
-            regular = np.isfinite(np.add.reduce(values, axis=1))
-        regular &= np.isfinite(times) & (times > 0.0)
+        # The sum row by row, as _input_fault sums one reading.
+        regular = np.isfinite(np.add.reduce(values, axis=1)) & np.isfinite(times) & (times > 0.0)
         if config.sensor_frame_id:
             regular &= np.array([frame == config.sensor_frame_id for frame in frame_ids])
         if config.saturation is not None:

@@ -438,28 +438,24 @@ class LoadPredictor:
         :meth:`immediate`'s interpolation at (m,) stamps within the immediate predictions.
 
         Each between the last prediction at or before it and the next (the last two at
-        the newest stamp), as :meth:`_between` does, whose numbers it makes row by row.
+        the newest stamp), as :meth:`immediate` picks them; the stamps between the same
+        two together (:meth:`_between_many`, row by row :meth:`_between`'s numbers).
         """
         immediate = self._immediate
         last = len(immediate) - 1
-        first = max(bisect.bisect_right(immediate, stamps.min(), key=_stamp_of) - 1, 0)
-        stop = min(bisect.bisect_right(immediate, stamps.max(), key=_stamp_of), last) + 1
-        around = [immediate[j] for j in range(first, stop)]
-        times = np.array([p.stamp for p in around])
-        after = np.minimum(times.searchsorted(stamps, side='right') + first, last) - first
-        before = after - 1
-        loads = np.array([p.load for p in around])
-        widenings = np.array([p.widening for p in around])
-        weight = ((stamps - times[before]) / (times[after] - times[before]))[:, None]
-        load = loads[before] + weight * (loads[after] - loads[before])
-        widening = widenings[before] + weight * (widenings[after] - widenings[before])
-        changes = self._current_changes()
-        if changes:
-            # Stamped before a payload change (rare): as _between corrects them.
-            latest_change = max(changed for changed, _ in changes)
-            for k in np.flatnonzero(stamps <= latest_change).tolist():
-                load[k], widening[k] = self._between(around[before[k]], around[after[k]],
-                                                     float(stamps[k]))
+        earliest, latest = (min(bisect.bisect_right(immediate, stamp, key=_stamp_of), last)
+                            for stamp in (stamps.min(), stamps.max()))
+        if earliest == latest:
+            # All of one joint-state period (a run that lags): the usual case.
+            return self._between_many(immediate[earliest - 1], immediate[earliest], stamps)
+        around = [immediate[j] for j in range(earliest - 1, latest + 1)]
+        pairs = np.minimum(np.array([p.stamp for p in around]).searchsorted(
+            stamps, side='right'), len(around) - 1)
+        load, widening = np.empty((len(stamps), 6)), np.empty((len(stamps), 6))
+        for pair in np.unique(pairs).tolist():
+            rows = pairs == pair
+            load[rows], widening[rows] = self._between_many(around[pair - 1], around[pair],
+                                                            stamps[rows])
         return load, widening
 
     def error_set(self, stamp: float, nominal: np.ndarray) -> Optional[ErrorSet]:
@@ -576,8 +572,9 @@ class LoadPredictor:
         Settled loads and widenings at ascending wrench stamps.
 
         Each is interpolated between the last settled prediction at or before it and the
-        next (or the last two, for the newest stamps), all in one go, each row the numbers
-        it would get alone. The predictions they need stay buffered
+        next (or the last two, for the newest stamps). The stamps between the same two
+        predictions (all of one joint-state period) are interpolated together. The
+        predictions they need stay buffered
         (:meth:`settled_poses` is asked next).
 
         Returns
@@ -600,31 +597,25 @@ class LoadPredictor:
         if stamps[0] >= before.stamp:
             # All between the last two (the stamps of one joint-state period: the usual case).
             return (times <= after.stamp, *self._between_many(before, after, times))
-        inside = (times >= low) & (times <= high)
-        if not inside.any():
-            return None
-        # From the last prediction at or before each stamp (the last two for the newest
-        # stamps), all the stamps at once.
-        stop = min(bisect.bisect_right(settled, stamps[-1], key=_stamp_of), last) + 1
-        around = [settled[j] for j in range(stop)]
-        nodes = np.array([p.stamp for p in around])
-        first = np.minimum(nodes.searchsorted(times[inside], side='right'), last) - 1
-        loads = np.array([p.load for p in around])
-        widenings = np.array([p.widening for p in around])
-        weight = ((times[inside] - nodes[first]) / (nodes[first + 1] - nodes[first]))[:, None]
+        inside = np.zeros(count, dtype=bool)
         load, widening = np.empty((count, 6)), np.empty((count, 6))
-        load[inside] = loads[first] + weight * (loads[first + 1] - loads[first])
-        widening[inside] = widenings[first] + weight * (widenings[first + 1] - widenings[first])
-        changes = self._current_changes()
-        if changes:
-            # Stamped before a payload change (rare): as _between_many corrects them.
-            latest_change = max(changed for changed, _ in changes)
-            for k, j in zip(np.flatnonzero(inside).tolist(), first.tolist()):
-                if times[k] <= latest_change:
-                    one_load, one_widening = self._between_many(around[j], around[j + 1],
-                                                                times[k:k + 1])
-                    load[k], widening[k] = one_load[0], one_widening[0]
-        return inside, load, widening
+        i = j = 0
+        while i < count:
+            stamp = stamps[i]
+            if not low <= stamp <= high:
+                i += 1
+                continue
+            # From the last prediction at or before the stamp (the last two for the newest
+            # stamps), and every stamp before the next one.
+            while j < last - 1 and settled[j + 1].stamp <= stamp:
+                j += 1
+            before, after = settled[j], settled[j + 1]
+            end = (bisect.bisect_right if j == last - 1 else bisect.bisect_left)(
+                stamps, after.stamp, i + 1)
+            inside[i:end] = True
+            load[i:end], widening[i:end] = self._between_many(before, after, times[i:end])
+            i = end
+        return (inside, load, widening) if inside.any() else None
 
     def forget_settled_before(self, stamp: float):
         """Drop the settled predictions no wrench stamped at or after ``stamp`` (s) needs."""

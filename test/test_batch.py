@@ -49,6 +49,8 @@ def _config(robot, method='least_squares', **fields_):
     detection = DetectionConfig(
         force_threshold=np.asarray(flat['detection.force_threshold'], dtype=float),
         torque_threshold=np.asarray(flat['detection.torque_threshold'], dtype=float))
+    # Every batch in numpy, a single sample's too (the default leaves short ones to process).
+    fields_.setdefault('batched_from', 1)
     return PipelineConfig(detection=detection, localization=LocalizationConfig(method=method),
                           sensor_frame_id=FRAME, **fields_)
 
@@ -136,9 +138,15 @@ def _strays(events, start, count, back=0.2):
 
 
 def _time_loop(events, start, count):
-    """Repeat ``count`` wrench samples from the stream's start after ``start`` (s)."""
+    """
+    Repeat ``count`` wrench samples from the stream's start after ``start`` (s).
+
+    After the first sample of a run (one that follows a joint state): a batch can then
+    hold a judged sample, the reset and the samples after it.
+    """
     early = [event for event in events if event[0] == 'wrench'][:count]
-    at = next(i for i, event in enumerate(events) if event[0] == 'wrench' and event[1] > start)
+    at = next(i for i, event in enumerate(events) if event[0] == 'wrench'
+              and event[1] > start and events[i - 1][0] == 'joint_state') + 1
     return events[:at] + early + events[at:]
 
 
@@ -270,6 +278,17 @@ def test_a_lagging_node_with_joint_states_ahead_gives_the_same_results(robot):
     assert _kinds(results)[1] >= 1
 
 
+@pytest.mark.parametrize('lag', (0.0, 0.1))
+def test_wrenches_stamped_at_the_joint_states_stamps_give_the_same_results(lag):
+    # Every tenth wrench sample on a joint state's stamp: the interpolation's ties (the
+    # prediction at the stamp itself, from the pair after it; the newest from the last two).
+    cell = CellConfig(wrench_rate=5000.0, wrench_phase=0.0, seed=6)
+    events = _stream('six_dof', 0.5, cell, pushes=((0.25, 0.15, 8.0),), lag=lag)
+    joint_stamps = {event[1] for event in events if event[0] == 'joint_state'}
+    assert sum(event[1] in joint_stamps for event in events if event[0] == 'wrench') > 200
+    _check('six_dof', events, _config('six_dof'), seeds=(0, 1, 2))
+
+
 def test_long_runs_between_slow_joint_states_give_the_same_results():
     # 100 Hz joint states, 5 kHz wrenches: runs of 50 samples, cut into batches up to 30.
     cell = CellConfig(wrench_rate=5000.0, joint_state_rate=100.0, seed=4)
@@ -296,7 +315,7 @@ def test_time_looping_back_and_a_gap_in_the_joint_states_give_the_same_results()
     # twelve of them never reset.
     events = _time_loop(_stream('paper', 0.9, gap=(0.55, 0.65)), 0.4, 12)
     events = _strays(_strays(events, 0.3, 12), 0.61, 12)
-    results = _check('paper', events, _config('paper'))
+    results = _check('paper', events, _config('paper'), seeds=(0, 1, 2), largest=60)
     faults = [result.fault for result in results if result.fault]
     assert sum('(1 in a row' in fault for fault in faults) >= 24
     assert any('(9 in a row' in fault for fault in faults)
@@ -338,8 +357,10 @@ def test_positions_only_and_a_dirty_reconfigured_pipeline_give_the_same_results(
 
 
 def test_frame_ids_default_to_empty_and_an_empty_batch_gives_nothing():
+    # At the default batch size: runs of two samples (1 kHz) through process.
     events = _stream('paper', 0.3, pushes=())
-    config = replace(_config('paper'), sensor_frame_id='')
+    config = replace(_config('paper'), sensor_frame_id='',
+                     batched_from=PipelineConfig().batched_from)
     expected = Pipeline(_dynamics('paper'), config)
     batched = Pipeline(_dynamics('paper'), config)
     assert batched.process_batch(np.zeros(0), np.zeros((0, 6))) == []
