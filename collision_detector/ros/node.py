@@ -127,6 +127,9 @@ class CollisionDetectorNode(Node):
         # Wrench samples taken and parsed but not yet judged (see _drain): (stamp s, sec,
         # nanosec, frame_id, (6,) reading) each.
         self._run: list = []
+        # s; at or after the stamp of the last sample the pipeline judged (that of the last
+        # result with a compensated wrench, or of a later sample): see _batchable.
+        self._judged_bound = -math.inf
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -362,13 +365,76 @@ class CollisionDetectorNode(Node):
         return stamp
 
     def _judge_run(self):
-        """Judge the parsed wrench samples waiting in the run, in order, and empty it."""
+        """
+        Judge the parsed wrench samples waiting in the run, in order, and empty it.
+
+        Two or more are judged in one :meth:`~.Pipeline.process_batch` call, which gives
+        exactly the results of :meth:`~.Pipeline.process` on each in turn, unless one of
+        them could reset the pipeline (:meth:`_batchable`).
+        """
         run = self._run
         if not run:
             return
-        for sample in run:
-            self._guarded_sample(*sample)
+        if len(run) > 1 and self._batchable(run):
+            self._judge_batch(run)
+        else:
+            for sample in run:
+                self._guarded_sample(*sample)
         run.clear()
+
+    def _batchable(self, run) -> bool:
+        """
+        Whether no sample of ``run`` can make the pipeline reset (time jumping back).
+
+        A reset sets the collision state without a judgement, which the results of a batch
+        would not show (see :meth:`_judge_batch`); it takes a sample stamped more than the
+        joint states' timeout before the last one judged, of which
+        :attr:`_judged_bound` is an upper bound.
+        """
+        timeout = self._config.joint_state.timeout
+        bound = self._judged_bound
+        for sample in run:
+            stamp = sample[0]
+            if stamp < bound - timeout:
+                return False
+            if stamp > bound:
+                bound = stamp
+        return True
+
+    def _judge_batch(self, run):
+        """
+        Judge a run of two or more samples in one call and queue their outputs in order.
+
+        The collision state after each sample follows from its result: a collision starts
+        at an onset, a judged sample (one with a compensated wrench) carries it in its
+        flag, and a sample that could not be judged leaves it as it was (no reset can
+        come in a batch: :meth:`_batchable`). A changed flag is published as soon as the
+        batch's results are known: that is "before the next sample is judged", the later
+        samples of the batch having been judged in the same call. Should the call raise,
+        the run is judged again one sample at a time (the error is then caught at the
+        sample that raises it; samples the batch judged before it are refused as not
+        advancing: unknown, unsafe).
+        """
+        pipeline = self.pipeline
+        active = pipeline.collision
+        try:
+            results = pipeline.process_batch([sample[0] for sample in run],
+                                             np.array([sample[4] for sample in run]),
+                                             [sample[3] for sample in run])
+        except Exception:  # the boundary: caught per sample, below
+            for sample in run:
+                self._guarded_sample(*sample)
+            return
+        for (_, sec, nanosec, frame_id, _), result in zip(run, results):
+            if result.onset:
+                active = True
+            elif result.compensated is not None:
+                active = result.collision
+            self._published = False
+            try:
+                self._answer(result, sec, nanosec, frame_id, active)
+            except Exception as error:  # the boundary: nothing unexpected ends the node
+                self._wrench_failed(error)
 
     # -- the error boundary -------------------------------------------------------------
 
@@ -448,6 +514,10 @@ class CollisionDetectorNode(Node):
         wrenches, the collision's edges, the contact point, a tare's outcome, diagnostics.
         """
         stamp = result.stamp
+        if result.compensated is not None:
+            self._judged_bound = stamp
+        elif stamp > self._judged_bound:
+            self._judged_bound = stamp
         frame = self._config.sensor_frame_id or frame_id
         self._queue_flag(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True

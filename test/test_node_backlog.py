@@ -1,0 +1,210 @@
+"""
+A node behind its input: the backlog it drains is answered as the samples fed one by one.
+
+The node under test finds each burst of messages queued in its subscriptions (it is spun
+only once the burst is delivered) and judges the runs of wrenches that need no joint state
+between them together (``Pipeline.process_batch``). A twin node is handed the same messages
+one at a time, in the order a node draining a backlog takes them (each wrench after the
+joint states stamped up to ``JOINTS_AHEAD`` past it): every flag, compensated wrench and
+contact point must be the same bytes, in the same order, and the RViz markers and the
+collision's start and end the same.
+"""
+
+import copy
+import math
+import time
+
+from collision_detector.model.description import description_from_params
+from collision_detector.model.dynamics import RobotDynamics
+from collision_detector.replay import JOINTS_AHEAD
+from collision_detector.ros import cdr
+from collision_detector.ros.node import CollisionDetectorNode
+from collision_detector.ros.overload import Budget, Lag
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import serialize_message
+import ros_helpers as rh
+import test_node as tn
+
+DOMAIN = rh.domain_id(13)
+WRENCH_DT = 0.0002  # s: a 5 kHz sensor
+JOINT_DT = 0.002  # s: 500 Hz joint states
+BURST = 100  # wrenches queued before the node is spun
+
+
+@pytest.fixture(scope='module')
+def context():
+    """Give the module an rclpy context of its own on an isolated domain."""
+    with rh.ros_context(DOMAIN) as ros_context:
+        yield ros_context
+
+
+@pytest.fixture(scope='module')
+def dynamics():
+    """Return the paper robot's dynamics, to synthesize the sensor readings."""
+    return RobotDynamics(description_from_params(tn.load_params_file(tn.PAPER_ROBOT)))
+
+
+class Recorder:
+    """
+    Stands in for a publisher: keeps the messages published, in order.
+
+    Serialized ones as they are; a message object as a copy (the marker reuses its own),
+    compared field by field (its serialization's padding bytes are not set).
+    """
+
+    def __init__(self):
+        self.published = []
+
+    def publish(self, data):
+        self.published.append(data if isinstance(data, bytes) else copy.deepcopy(data))
+
+
+def _node(context, namespace):
+    """Return a detector with the paper robot whose per-sample outputs are recorded."""
+    values = tn.load_params_file(tn.PAPER_ROBOT)
+    node = CollisionDetectorNode(
+        context=context, namespace=namespace,
+        parameter_overrides=[Parameter(name, value=value) for name, value in values.items()],
+        cli_args=['--ros-args', '-r', f'/diagnostics:={namespace}/diagnostics'])
+    node._collision_pub, node._compensated_pub, node._point_pub, node._marker_pub = (
+        Recorder(), Recorder(), Recorder(), Recorder())
+    node.edges = []  # (active, stamp s) at each start and end of a collision (logged)
+    on_edge = node._on_collision_edge
+
+    def edge(active, stamp, *header):
+        node.edges.append((active, stamp))
+        on_edge(active, stamp, *header)
+
+    node._on_collision_edge = edge
+    return node
+
+
+def _outputs(node):
+    """Return the flags, compensated wrenches, points, markers and collision edges."""
+    return (node._collision_pub.published, node._compensated_pub.published,
+            node._point_pub.published, node._marker_pub.published, node.edges)
+
+
+def _stream(dynamics, seconds=0.6):
+    """
+    Return the messages of a rotating robot pushed for 0.2 s: joint states, wrenches.
+
+    Each as (stamp s, message), joint states from 60 ms before the first wrench.
+    """
+    omega = 0.5  # rad/s, joint 1
+    dq = np.array([omega, 0.0, 0.0])
+    force = np.array([12.0, 16.0, 0.0])  # N, sensor frame
+    on_link3 = np.array([0.12, 0.03, 0.0, 1.0])  # m, link 3's frame (homogeneous)
+    t0 = tn.T0
+
+    def q_at(stamp):
+        return np.array([omega * (stamp - t0), -math.pi / 6, -math.pi / 4])
+
+    joint_states = [(stamp, rh.joint_state_msg(stamp, tn.NAMES, q_at(stamp), dq))
+                    for stamp in t0 + JOINT_DT * np.arange(-30, round(seconds / JOINT_DT)
+                                                           + 60)]
+    wrenches = []
+    for k in range(round(seconds / WRENCH_DT)):
+        stamp = t0 + k * WRENCH_DT
+        wrench = dynamics.sensor_wrench(q_at(stamp), dq, np.zeros(3))
+        if 0.2011 <= stamp - t0 < 0.4013:  # neither edge on a joint state's turn
+            point = (dynamics.sensor_M_links(q_at(stamp))[3] @ on_link3)[:3]
+            wrench = wrench + np.concatenate((force, np.cross(point, force)))
+        wrenches.append((stamp, rh.wrench_msg(stamp, wrench)))
+    return joint_states, wrenches
+
+
+def _one_by_one(node, joint_states, wrenches):
+    """Hand the messages to ``node`` one at a time, as a node draining a backlog takes them."""
+    j = 0
+    for stamp, msg in wrenches:
+        while j < len(joint_states) and joint_states[j][0] <= stamp + JOINTS_AHEAD:
+            node._handle_joint_state(serialize_message(joint_states[j][1]))
+            j += 1
+        node._handle_wrench(serialize_message(msg))
+    for _, msg in joint_states[j:]:
+        node._handle_joint_state(serialize_message(msg))
+    node._flush()
+
+
+def _backlog(context, node, joint_states, wrenches):
+    """Queue the messages in bursts of BURST wrenches; spin ``node`` after each burst."""
+    driver = rclpy.create_node('driver', namespace=node.get_namespace(), context=context)
+    reliable = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+    wrench_pub = driver.create_publisher(type(wrenches[0][1]), 'wrench', reliable)
+    joint_pub = driver.create_publisher(type(joint_states[0][1]), 'joint_states', reliable)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    flags = node._collision_pub.published
+    try:
+        assert rh.wait_for(lambda: wrench_pub.get_subscription_count() > 0
+                           and joint_pub.get_subscription_count() > 0, 10.0)
+        time.sleep(0.3)
+        j = 0
+        for first in range(0, len(wrenches), BURST):
+            chunk = wrenches[first:first + BURST]
+            # The burst's first wrench needs its first joint state: whichever topic the
+            # executor serves first, the node takes them in the same order.
+            assert j == len(joint_states) or joint_states[j][0] <= chunk[0][0] + JOINTS_AHEAD
+            for _, msg in chunk:
+                wrench_pub.publish(msg)
+            while j < len(joint_states) and joint_states[j][0] <= chunk[-1][0] + JOINTS_AHEAD:
+                joint_pub.publish(joint_states[j][1])
+                j += 1
+            time.sleep(0.1)  # delivered: a backlog
+            deadline = time.monotonic() + 10.0
+            while len(flags) < first + len(chunk) and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.005)
+            assert len(flags) == first + len(chunk), (len(flags), first + len(chunk))
+        for _, msg in joint_states[j:]:
+            joint_pub.publish(msg)
+        time.sleep(0.1)
+        for _ in range(20):  # the last joint states and what they settle
+            executor.spin_once(timeout_sec=0.01)
+    finally:
+        executor.shutdown(timeout_sec=0.0)
+        driver.destroy_node()
+
+
+def test_a_lagging_node_answers_every_wrench_as_when_fed_one_by_one(context, dynamics):
+    joint_states, wrenches = _stream(dynamics)
+    twin = _node(context, '/one_by_one')
+    lagging = _node(context, '/lagging')
+    # The wall-clock limits (a wake-up's budget, the stale limit) out of reach: a burst
+    # is drained in one wake-up, every sample judged.
+    lagging._budget = Budget(seconds=60.0)
+    lagging._lag = Lag(stale_after=math.inf)
+    batches = []
+    process_batch = lagging.pipeline.process_batch
+
+    def recorded(stamps, *args):
+        batches.append(list(stamps))
+        return process_batch(stamps, *args)
+
+    lagging.pipeline.process_batch = recorded
+    try:
+        _one_by_one(twin, joint_states, wrenches)
+        _backlog(context, lagging, joint_states, wrenches)
+        expected, got = _outputs(twin), _outputs(lagging)
+    finally:
+        twin.destroy_node()
+        lagging.destroy_node()
+    flags, compensated, points, markers, edges = expected
+    assert len(flags) == len(wrenches)
+    assert flags.count(cdr.BOOL_TRUE) > 0.2 * len(flags), 'the push was not detected'
+    assert len(compensated) > 0.9 * len(wrenches) and points and len(edges) == 2
+    assert sum(map(len, batches)) > 0.5 * len(wrenches), 'the backlog was not judged in batches'
+    for _, stamp in edges:  # each edge inside a batch, not at its first sample
+        assert any(stamp in batch[1:] for batch in batches), stamp
+    assert got[0] == flags, 'flags differ'
+    assert got[1] == compensated, 'compensated wrenches differ'
+    assert got[2] == points, 'contact points differ'
+    # The collision's start and end (logged, the arrow deleted) at the same samples.
+    assert got[3] == markers, 'markers differ'
+    assert got[4] == edges, 'the collision starts or ends at another sample'
