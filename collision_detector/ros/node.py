@@ -70,6 +70,12 @@ LOG_THROTTLE = 5.0
 # (under a millisecond) is what a flag waits at most for it; a flag that changes (the
 # first unsafe one of a collision) does not wait (see _queue_flag).
 FLUSH_EVERY = 10
+# s; a run of wrench samples is judged in one batch once the joint states handled reach
+# this far past its newest sample, i.e. once the node is behind its input (the judgement
+# and outputs are the same either way): a node that keeps up judges each sample on its
+# own, its flag waiting for no other sample's judgement; one behind catches up at a lower
+# cost per sample. Twice the settled look-ahead, the lag the node calls late.
+BEHIND = 0.05
 # s; the longest a wake-up waits for input itself once the queues are empty (within its
 # budget): the executor's own wake-up, 200-400 µs, is then paid about once per this time
 # under a steady stream instead of once per message.
@@ -130,6 +136,7 @@ class CollisionDetectorNode(Node):
         # s; at or after the stamp of the last sample the pipeline judged (that of the last
         # result with a compensated wrench, or of a later sample): see _batchable.
         self._judged_bound = -math.inf
+        self._joint_states_until = -math.inf  # s, the stamp of the last joint state handled
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -369,13 +376,15 @@ class CollisionDetectorNode(Node):
         Judge the parsed wrench samples waiting in the run, in order, and empty it.
 
         Two or more are judged in one :meth:`~.Pipeline.process_batch` call, which gives
-        exactly the results of :meth:`~.Pipeline.process` on each in turn, unless one of
-        them could reset the pipeline (:meth:`_batchable`).
+        exactly the results of :meth:`~.Pipeline.process` on each in turn, when the node is
+        behind (:data:`BEHIND`) and none of them could reset the pipeline
+        (:meth:`_batchable`).
         """
         run = self._run
         if not run:
             return
-        if len(run) > 1 and self._batchable(run):
+        if (len(run) > 1 and self._joint_states_until - run[-1][0] > BEHIND
+                and self._batchable(run)):
             self._judge_batch(run)
         else:
             for sample in run:
@@ -485,8 +494,8 @@ class CollisionDetectorNode(Node):
         except ValueError as error:
             problem = f'malformed joint state message ignored: {error}'
         else:
-            problem = self.pipeline.add_joint_state(sec + nanosec * 1e-9, names, position,
-                                                    velocity)
+            self._joint_states_until = stamp = sec + nanosec * 1e-9
+            problem = self.pipeline.add_joint_state(stamp, names, position, velocity)
             # Samples waiting for this joint state are published now, not at the next wrench.
             self._publish_settled(self.pipeline.settle())
         self._diagnostics.joint_state(problem)
