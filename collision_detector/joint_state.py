@@ -474,6 +474,9 @@ class _CentredWindow:
     noise : numpy.ndarray
         (k,) or (2k,) c of each step: per unit σ, the noise of the q̈ error its measured
         evidence allows (the estimate's and the measurement's, correlated as they are), 1/s.
+    scanned : int
+        Steps with a gain (k or 2k); the evidence rows past them are the older samples'
+        steps.
 
     """
 
@@ -483,6 +486,7 @@ class _CentredWindow:
     norm: float
     gains: np.ndarray
     noise: np.ndarray
+    scanned: int
 
 
 def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
@@ -514,9 +518,10 @@ def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
                                     axis=1))
         scanned.append(np.abs(history_gains))
         blocks += [both]
+    gains = np.concatenate(scanned)
     return _CentredWindow(operator=np.concatenate(blocks), steps=3 + len(inner),
-                          count=len(times), norm=norm, gains=np.concatenate(scanned),
-                          noise=np.concatenate(noise))
+                          count=len(times), norm=norm, gains=gains,
+                          noise=np.concatenate(noise), scanned=len(gains))
 
 
 def _step_bound(window: _CentredWindow, evidence: np.ndarray, sigma: np.ndarray,
@@ -535,24 +540,28 @@ def _step_bound(window: _CentredWindow, evidence: np.ndarray, sigma: np.ndarray,
     window : _CentredWindow
         The window's fit and steps.
     evidence : numpy.ndarray
-        (2k + l or k, n) |S| of every step: the rows of ``window.operator`` applied to
-        the window's q̇ samples past the residual, as magnitudes.
+        (n, 2k + l or k) |S| of every step, a joint a row: the rows of ``window.operator``
+        applied to the window's q̇ samples past the residual, as magnitudes.
     sigma : numpy.ndarray
         (n,) noise of a q̇ sample, rad/s.
     history_limit : float
         Evidence (σ) of an older step from which the history scan is not used.
 
     """
-    count = window.count
-    scanned = len(window.gains)
-    totals = window.gains[:, None] * evidence[:scanned] + window.noise[:, None] * (3.0 * sigma)
-    own = totals[:count]
-    bound = np.maximum.reduce(own, axis=0)
+    count, scanned = window.count, window.scanned
+    totals = window.gains * evidence[:, :scanned] + window.noise * (3.0 * sigma)[:, None]
+    own = totals[:, :count]
+    holds = None
     if scanned > count:
+        holds = np.maximum.reduce(evidence[:, scanned:], axis=1) <= history_limit * sigma
+    # Each maximum only where it is taken (the history scan holds at every joint, usually).
+    if holds is None or not holds.any():
+        bound = np.maximum.reduce(own, axis=1)
+    else:
         # Per step the tighter scan, where the history scan holds; else the own scan's.
-        tighter = np.maximum.reduce(np.minimum(own, totals[count:]), axis=0)
-        holds = np.maximum.reduce(evidence[scanned:], axis=0) <= history_limit * sigma
-        bound = np.where(holds, tighter, bound)
+        bound = np.maximum.reduce(np.minimum(own, totals[:, count:]), axis=1)
+        if not holds.all():
+            bound = np.where(holds, bound, np.maximum.reduce(own, axis=1))
     return np.maximum(bound, (3.0 * window.norm) * sigma)
 
 
@@ -576,6 +585,8 @@ class JointStateBuffer:
         self._positions = _Series(config.capacity, n)
         self._velocities = _Series(config.capacity, n)
         self._causal: Optional[tuple] = None
+        # (key, terms) of the newest causal window: see _causal_terms.
+        self._causal_memo: Optional[tuple] = None
         self._windows: Optional[Windows] = None
         self._windows_cache: Dict[tuple, Windows] = {}
         self._weights_cache: Dict[tuple, tuple] = {}
@@ -657,7 +668,9 @@ class JointStateBuffer:
                 problem = (f'joint state has {len(velocities)} velocities for {len(names)} '
                            'names; velocities ignored, derived from positions')
             else:
-                velocity = np.asarray(velocities, dtype=float)[order]
+                velocity = np.asarray(velocities, dtype=float)
+                if order is not None:
+                    velocity = velocity[order]
                 if not all(map(math.isfinite, velocity.tolist())):
                     problem = 'joint state velocities are not finite; derived from positions'
                     velocity = None
@@ -706,6 +719,7 @@ class JointStateBuffer:
             self._windows_cache[key] = windows
         self._windows = windows
         self._noise = noise
+        self._causal_memo = None
 
     def check(self, names: Sequence[str], positions: Sequence[float]) -> Optional[str]:
         """Say what would make a message with these names and positions rejected, if any."""
@@ -713,13 +727,15 @@ class JointStateBuffer:
         return checked if isinstance(checked, str) else None
 
     def _positions_of(self, names: Tuple[str, ...], positions: Sequence[float]):
-        """Return (order, positions in model order), or a problem string."""
+        """Return (order or None, positions in model order), or a problem string."""
         if len(names) != len(positions):
             return f'joint state has {len(names)} names but {len(positions)} positions'
         order = self._order(names)
         if isinstance(order, str):
             return order
-        position = np.asarray(positions, dtype=float)[order]
+        position = np.asarray(positions, dtype=float)
+        if order is not None:
+            position = position[order]
         if not all(map(math.isfinite, position.tolist())):  # cheaper than numpy on a few
             return 'joint state positions are not finite: ' + ', '.join(
                 name for name, value in zip(self.joint_names, position)
@@ -727,9 +743,9 @@ class JointStateBuffer:
         return order, position
 
     def _order(self, names: Tuple[str, ...]):
-        """Map a message's names to model order (indices), or say what is wrong."""
+        """Map a message's names to model order (indices; None: in it), or say what is wrong."""
         cached_names, cached_order = self._order_cache
-        if names == cached_names:
+        if names == cached_names and names:
             return cached_order
         if len(set(names)) != len(names):
             return 'joint state has duplicate names: ' + ', '.join(
@@ -739,16 +755,24 @@ class JointStateBuffer:
         if missing:
             return 'joint state lacks configured joints: ' + ', '.join(missing)
         order = np.array([index[name] for name in self.joint_names], dtype=int)
+        if np.array_equal(order, np.arange(len(names))):
+            order = None
         self._order_cache = (names, order)
         return order
 
-    def _weights(self, offsets: np.ndarray, order: int) -> tuple:
+    def _causal_terms(self, offsets: np.ndarray, order: int) -> tuple:
         """
-        Return the causal fit's weights (order + 1, m), its slope's jerk gain (s) and ‖w‖.
+        Return the causal fit's value and slope weights (2, m) and its q̈ noise and bound.
 
-        Windows of one geometry (offsets to a thousandth of a period) share them (cached).
+        Windows of one geometry (offsets to a thousandth of a period) share the weights
+        (cached); the noise ‖w‖σ and the bound J ∫|K| + 3‖w‖σ (rad/s², per joint) change
+        only with σ, so the newest window's are kept until the stream is measured again,
+        and successive causal states share those arrays (read only).
         """
         key = (order, _pattern(offsets, self._windows.period))
+        memo = self._causal_memo
+        if memo is not None and memo[0] == key:
+            return memo[1]
         cached = self._weights_cache.get(key)
         if cached is None:
             if len(self._weights_cache) > 256:
@@ -756,7 +780,14 @@ class JointStateBuffer:
             weights = fit_weights(offsets, order)
             cached = (weights, jerk_gain(offsets, weights[1]), float(np.linalg.norm(weights[1])))
             self._weights_cache[key] = cached
-        return cached
+        weights, gain, norm = cached
+        noise = norm * self._noise
+        bound = self.config.max_jerk * gain + 3.0 * noise
+        noise.setflags(write=False)
+        bound.setflags(write=False)
+        terms = (weights[:2], noise, bound)
+        self._causal_memo = (key, terms)
+        return terms
 
     def _centred_window(self, offsets: np.ndarray, older: int) -> _CentredWindow:
         """Return the centred fit over ``offsets[older:]`` and its steps' shapes; cached."""
@@ -790,10 +821,8 @@ class JointStateBuffer:
             return None, 'joint-state history warming up (q̈ not yet bounded)'
         count = windows.causal_samples
         offsets = velocities.stamps[-count:] - self.latest_stamp
-        weights, gain, norm = self._weights(offsets, windows.causal_order)
-        fitted = weights[:2] @ velocities.values[-count:]
-        noise = norm * self._noise
-        bound = self.config.max_jerk * gain + 3.0 * noise
+        weights, noise, bound = self._causal_terms(offsets, windows.causal_order)
+        fitted = weights @ velocities.values[-count:]
         return KinematicState(q=self._positions.values[-1].copy(), dq=fitted[0],
                               ddq=fitted[1], ddq_uncertainty=bound, ddq_noise=noise), None
 
@@ -853,9 +882,10 @@ class JointStateBuffer:
     def _centred(self, stamp: float):
         if self._windows is None:
             return None, 'joint-state history warming up (q̈ not yet bounded)'
-        if not self.covers(stamp):
+        # covers(stamp) and tolerance, without their properties' calls.
+        lookahead, slack = self._windows.lookahead, 0.25 * self._windows.period
+        if not stamp + lookahead <= self._positions.last_stamp + slack:
             return None, 'joint states do not reach the look-ahead past the stamp yet'
-        lookahead, slack = self._windows.lookahead, self.tolerance
         velocities = self._velocities
         v_stamps = velocities.stamps
         # The look-ahead's span, widened where an irregular stream leaves fewer than
@@ -882,10 +912,12 @@ class JointStateBuffer:
         result = window.operator @ velocities.values[start:hi]
         steps = window.steps
         residual = result[3:steps]
-        evidence = np.abs(result[steps:])
+        # The evidence a joint a row (a C-ordered copy): its maxima over the steps then run
+        # along contiguous memory, several times cheaper than down columns.
+        evidence = np.abs(result[steps:].T, order='C')
         # The spread of what the likeliest step leaves measures the noise; the stream's
         # noise is the floor.
-        likeliest = np.maximum.reduce(evidence[:window.count], axis=0)
+        likeliest = np.maximum.reduce(evidence[:, :window.count], axis=1)
         left = np.add.reduce(residual * residual, axis=0) - likeliest * likeliest
         dof = steps - 7
         spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0

@@ -166,11 +166,16 @@ class JerkReport:
     checked: int = 0
 
 
+# Settled joint states compared together: numpy over the batch, not a few calls for each.
+_JERK_BATCH = 32
+
+
 class JerkBoundCheck:
     """
     Compares each settled joint state's q̈ with its immediate twin's; counts the breaches.
 
-    It observes only: no judgement of the pipeline depends on it.
+    It observes only: no judgement of the pipeline depends on it, so the comparisons wait
+    for a batch, or for the report (:meth:`take`).
 
     Parameters
     ----------
@@ -181,7 +186,8 @@ class JerkBoundCheck:
 
     def __init__(self, n: int):
         self._n = n
-        self._checked_until = -math.inf  # s; newest settled stamp compared
+        self._checked_until = -math.inf  # s; newest settled stamp taken
+        self._waiting = []  # settled predictions with a twin, not compared yet
         self._start_period()
 
     def _start_period(self):
@@ -195,26 +201,41 @@ class JerkBoundCheck:
         self._checked_until = -math.inf
 
     def update(self, predictor: LoadPredictor):
-        """Compare the settled predictions made since the last call with their twins."""
+        """Take the settled predictions made since the last call, to compare with their twins."""
+        waiting = self._waiting
         for prediction in predictor.settled_after(self._checked_until):
             self._checked_until = prediction.stamp
-            twin = prediction.twin
-            if twin is None:
-                continue
-            settled, causal = prediction.state, twin.state
-            bound = settled.ddq_uncertainty + causal.ddq_uncertainty
-            ratio = np.abs(settled.ddq - causal.ddq) / np.maximum(bound, 1e-12)
-            self._checked += 1
-            joint = int(ratio.argmax())
-            worst = float(ratio[joint])
-            if worst > 1.0:  # the rare case: the per-joint counts only then
-                self._counts += ratio > 1.0
-                self._beyond += 1
-            if worst > self._worst_ratio:
-                self._worst_ratio, self._worst_joint = worst, joint
+            if prediction.twin is not None:
+                waiting.append(prediction)
+        if len(waiting) >= _JERK_BATCH:
+            self._compare()
+
+    def _compare(self):
+        """Compare the waiting predictions' q̈ with their twins', one row per joint state."""
+        waiting = self._waiting
+        if not waiting:
+            return
+        self._waiting = []
+        settled = np.array([prediction.state.ddq for prediction in waiting])
+        causal = np.array([prediction.twin.state.ddq for prediction in waiting])
+        bound = (np.array([prediction.state.ddq_uncertainty for prediction in waiting])
+                 + np.array([prediction.twin.state.ddq_uncertainty for prediction in waiting]))
+        ratio = np.abs(settled - causal) / np.maximum(bound, 1e-12)
+        self._checked += len(waiting)
+        worst = np.maximum.reduce(ratio, axis=1)
+        beyond = worst > 1.0
+        if beyond.any():  # the rare case: the per-joint counts only then
+            self._counts += np.count_nonzero(ratio[beyond] > 1.0, axis=0)
+            self._beyond += int(np.count_nonzero(beyond))
+        # The first of the largest, as comparing one joint state after the other finds it.
+        first = int(worst.argmax())
+        if worst[first] > self._worst_ratio:
+            self._worst_ratio = float(worst[first])
+            self._worst_joint = int(ratio[first].argmax())
 
     def take(self) -> JerkReport:
         """Return the period's report and start a new period."""
+        self._compare()
         report = JerkReport(counts=self._counts, worst_ratio=self._worst_ratio,
                             worst_joint=self._worst_joint, beyond=self._beyond,
                             checked=self._checked)

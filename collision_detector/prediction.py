@@ -125,17 +125,32 @@ def _bound_parts(state: KinematicState) -> Tuple[np.ndarray, Optional[np.ndarray
     return state.ddq_uncertainty - 3.0 * noise, noise
 
 
-def _widening(sensitivity: np.ndarray, state: KinematicState) -> np.ndarray:
+def _widening_parts(state: KinematicState) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+    """Return a state's q̈ bound's motion part and its noise's variance (or None), per joint."""
+    motion, noise = _bound_parts(state)
+    return motion, (None if noise is None else noise * noise)
+
+
+def _widening(sensitivity: np.ndarray, squared: np.ndarray,
+              parts: Tuple[np.ndarray, Optional[np.ndarray]]) -> np.ndarray:
     """
     Return what a state's q̈ error can put on each axis of the load, N and N m.
 
     The motion's part of the bound adds up over the joints at its worst, |B| u; the noise,
     independent between the joints' encoders, adds in quadrature: 3 sqrt(B² σ²).
+
+    Parameters
+    ----------
+    sensitivity, squared : numpy.ndarray
+        (6, n) |B| and B², N (N m) per rad/s² and its square.
+    parts : tuple
+        :func:`_widening_parts` of the state: (n,) rad/s² and (n,) (rad/s²)² or None.
+
     """
-    motion, noise = _bound_parts(state)
-    if noise is None:
+    motion, variance = parts
+    if variance is None:
         return sensitivity @ motion
-    return sensitivity @ motion + 3.0 * np.sqrt((sensitivity * sensitivity) @ (noise * noise))
+    return sensitivity @ motion + 3.0 * np.sqrt(squared @ variance)
 
 
 def _held_nodes(span: float) -> Tuple[np.ndarray, np.ndarray]:
@@ -178,6 +193,9 @@ class LoadPredictor:
         self._payload_changes: deque = deque()
         # (timeout (s), the held path's weights): see _path.
         self._nodes: tuple = (None,)
+        # (bound, noise, widening parts) of the newest causal state: successive causal
+        # states share their bound's arrays while the stream's noise is not measured anew.
+        self._causal_parts: tuple = (None, None, None)
 
     @property
     def config(self) -> JointStateConfig:
@@ -297,25 +315,35 @@ class LoadPredictor:
             return problem
         bias, accel = self.dynamics.load_terms(state.q, state.dq)
         sensitivity = np.abs(accel)
+        squared = sensitivity * sensitivity
+        known = self._causal_parts
+        if known[0] is not state.ddq_uncertainty or known[1] is not state.ddq_noise:
+            known = self._causal_parts = (state.ddq_uncertainty, state.ddq_noise,
+                                          _widening_parts(state))
         self._immediate.append(Prediction(
-            stamp=stamp, load=bias + accel @ state.ddq, widening=_widening(sensitivity, state),
-            state=state, sensitivity=sensitivity, acceleration=accel))
-        self._settle_up_to(stamp - joints.lookahead + joints.tolerance)
+            stamp=stamp, load=bias + accel @ state.ddq,
+            widening=_widening(sensitivity, squared, known[2]), state=state,
+            sensitivity=sensitivity, acceleration=accel))
+        self._settle_up_to(stamp - joints.lookahead + joints.tolerance, sensitivity, squared)
         return problem
 
-    def _settle_up_to(self, horizon: float):
-        """Make settled predictions at every joint-state stamp up to ``horizon`` (s)."""
+    def _settle_up_to(self, horizon: float, sensitivity: np.ndarray, squared: np.ndarray):
+        """
+        Make settled predictions at every joint-state stamp up to ``horizon`` (s).
+
+        Their widening takes the newest joint state's |B| (``sensitivity``, with its square
+        ``squared``, (6, n)): it changes little over the look-ahead.
+        """
         stamps = self._joints.stamps
         start, stop = stamps.searchsorted((self.settled_until, horizon), side='right').tolist()
         for index, stamp in enumerate(stamps[start:stop].tolist(), start):
             state, _ = self._joints.state_at(stamp, centred=True)
             if state is not None:
-                # |B| of the newest joint state: it changes little over the look-ahead. The
-                # load is evaluated anew: the centred q̇ differs from the causal one.
+                # The load is evaluated anew: the centred q̇ differs from the causal one.
                 self._settled.append(Prediction(
                     stamp=stamp, load=self.dynamics.sensor_wrench(state.q, state.dq, state.ddq),
-                    widening=_widening(self._immediate[-1].sensitivity, state), state=state,
-                    twin=self._immediate_at(stamp, len(stamps) - index)))
+                    widening=_widening(sensitivity, squared, _widening_parts(state)),
+                    state=state, twin=self._immediate_at(stamp, len(stamps) - index)))
 
     def _immediate_at(self, stamp: float, back: int) -> Optional[Prediction]:
         """

@@ -46,6 +46,13 @@ class RobotDynamics:
         self.description = robot
         self.model = pin.Model(robot.model)
         self.data = self.model.createData()
+        self._nv = self.model.nv
+        # The data's members the per-joint-state calls read, looked up once: each lookup
+        # makes a new wrapper (a numpy view, or a proxy of a std::vector, of the same
+        # memory, which the algorithms overwrite in place).
+        data = self.data
+        self._centroidal, self._variation, self._com = data.Ag, data.dAg, data.com
+        self._liMi, self._forces = data.liMi, data.f
         self.n = robot.n
         self.link_joints = robot.link_joints
         self._last = robot.link_joints[-1]
@@ -147,11 +154,11 @@ class RobotDynamics:
         # data.f[j] is what joint j's parent exerts on its subtree, in joint j's frame; the
         # sensor carries the opposite of the sum over the base's children. liMi (updated by
         # rnea) brings each to the base frame.
-        data = self.data
+        liMi, forces = self._liMi, self._forces
         first = self._roots[0]
-        on_chain = data.liMi[first].act(data.f[first])
+        on_chain = liMi[first].act(forces[first])
         for child in self._roots[1:]:
-            on_chain += data.liMi[child].act(data.f[child])
+            on_chain += liMi[child].act(forces[child])
         return self._base_load - self.sensor_M_base.act(on_chain).vector
 
     def load_terms(self, q: np.ndarray, dq: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -180,16 +187,15 @@ class RobotDynamics:
         """
         if not self._direct:
             q, dq = self._selection @ q + self._offset, self._selection @ dq
-        data, nv = self.data, self.model.nv
-        pin.computeCentroidalMapTimeVariation(self.model, data, q, dq)
-        centroidal, variation = data.Ag, data.dAg
-        if nv == 1:  # Pinocchio returns a flat (6,) for a single joint
+        pin.computeCentroidalMapTimeVariation(self.model, self.data, q, dq)
+        centroidal, variation = self._centroidal, self._variation
+        if self._nv == 1:  # Pinocchio returns a flat (6,) for a single joint
             centroidal, variation = centroidal.reshape(6, 1), variation.reshape(6, 1)
         # A wrench at the centre of mass (base axes) about the sensor origin: rotated, its
         # moment gains p x force, p the centre of mass in the sensor frame (the dual action
         # matrix [[R, 0], [[p]x R, R]] of sensor_M_com); the sensor reads minus it.
         com_frame = self._base_M_com
-        com_frame.translation = data.com[0]
+        com_frame.translation = self._com[0]
         transform = (self.sensor_M_base * com_frame).toDualActionMatrix()
         np.negative(transform, out=transform)
         accel = transform @ centroidal
