@@ -554,13 +554,15 @@ def _step_bound(window: _CentredWindow, evidence: np.ndarray, sigma: np.ndarray,
     holds = None
     if scanned > count:
         holds = np.maximum.reduce(evidence[:, scanned:], axis=1) <= history_limit * sigma
-    # Each maximum only where it is taken (the history scan holds at every joint, usually).
-    if holds is None or not holds.any():
+    # Each maximum only where it is taken (the history scan holds at every joint, usually);
+    # a few flags are cheaper to test as a list than with the array methods.
+    hold = () if holds is None else holds.tolist()
+    if not any(hold):
         bound = np.maximum.reduce(own, axis=1)
     else:
         # Per step the tighter scan, where the history scan holds; else the own scan's.
         bound = np.maximum.reduce(np.minimum(own, totals[:, count:]), axis=1)
-        if not holds.all():
+        if not all(hold):
             bound = np.where(holds, bound, np.maximum.reduce(own, axis=1))
     return np.maximum(bound, (3.0 * window.norm) * sigma)
 
