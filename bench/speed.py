@@ -479,7 +479,8 @@ def batches_markdown(timed: dict, plan: dict) -> str:
           f"x{plan['repeats']} passes of each side, alternating on the same events. k wrench "
           'samples per joint state (500 Hz joint states, 500 k Hz wrenches; 5 kHz gives '
           'k = 10), fed as the node takes them: a run of k at once through `process_batch` '
-          '("batch") or one at a time through `process` ("process"); "on time": each '
+          '("batch"; runs shorter than `batched_from`, 5, it hands to `process`) or one at '
+          'a time through `process` ("process"); "on time": each '
           'joint state before the wrenches of its period, "lagging": joint states 0.1 s '
           'ahead of the wrenches (every sample settles at once). µs per wrench sample: the '
           "run's time / k (median, p99 over the runs), then with the joint state before it "

@@ -610,7 +610,7 @@ class Pipeline:
         regular = self._regular(times, values, frame_ids).tolist()
         results = []
         prepared = None
-        settled_until = -math.inf  # s; newest stamp settled here, not through process
+        settled_until = -math.inf  # s; newest stamp due at once judged here, not in process
         # A tare starts only between two calls; one running can end only in process.
         tare_running = self.tare.running
         for i, stamp in enumerate(times.tolist()):
@@ -624,10 +624,10 @@ class Pipeline:
                 tare_running = self.tare.running
                 if prepared is not None and not prepared.current(self):
                     prepared = None  # a reset: the next sample prepares again
-            elif result.settled:
+            elif i in prepared.settled_rows:
                 settled_until = stamp
             results.append(result)
-        # Where process would have dropped them, one settled sample at a time.
+        # The settled predictions process drops, settling one sample at a time.
         self.predictor.forget_settled_before(settled_until)
         return results
 

@@ -173,9 +173,28 @@ def _sequential(pipeline, events):
     return answers
 
 
-def _batched(pipeline, events, rng, largest=30):
-    """Feed each run of wrench samples between other calls in random batches."""
-    answers, run = [], []
+def _state(pipeline):
+    """Return what of a pipeline's state later samples depend on, as comparable text."""
+    detector, settled, predictor = pipeline.detector, pipeline.settled, pipeline.predictor
+    return repr((
+        pipeline._last_stamp, pipeline._jumped_back, pipeline.bias.tobytes(),
+        len(pipeline._settled_for_tare), pipeline.tare.running, detector.active,
+        vars(detector._immediate), vars(detector._settled),
+        [stamp for stamp, _ in settled._pending], settled.calm, settled._localizing,
+        settled._frames, settled._estimated_frames, settled._estimated_at,
+        [prediction.stamp for prediction in predictor._settled],
+        [prediction.stamp for prediction in predictor._immediate],
+        [stamp for stamp, _ in predictor._payload_changes]))
+
+
+def _batched(pipeline, events, rng, largest=30, twin=None):
+    """
+    Feed each run of wrench samples between other calls in random batches.
+
+    With ``twin``, it takes every sample through ``process`` in step, and its state must
+    be the batched pipeline's after every batch; returns both pipelines' answers.
+    """
+    answers, theirs, run = [], [], []
 
     def flush():
         while run:
@@ -187,6 +206,9 @@ def _batched(pipeline, events, rng, largest=30):
                                              frames)
             assert len(results) == len(batch)
             answers.extend(('wrench', result) for result in results)
+            if twin is not None:
+                theirs.extend(('wrench', twin.process(*event[1:])) for event in batch)
+                assert _state(pipeline) == _state(twin)
 
     for event in events:
         if event[0] == 'wrench':
@@ -194,8 +216,10 @@ def _batched(pipeline, events, rng, largest=30):
         else:
             flush()
             answers += _apply(pipeline, event)
+            if twin is not None:
+                theirs += _apply(twin, event)
     flush()
-    return answers
+    return answers, theirs
 
 
 def _assert_same(ours, theirs, where=''):
@@ -224,10 +248,11 @@ def _check(robot, events, config, seeds=(0, 1), largest=30, most_batched=0.9):
     Run the stream both ways (one random split per seed); return the sequential run.
 
     Also that the batches judge at least ``most_batched`` of their samples themselves
-    (the rest through ``process``): the comparison is the batch path's, not process's.
+    (the rest through ``process``): the comparison is the batch path's, not process's;
+    and that the state after every batch is the sequential run's.
     """
     sequential = Pipeline(_dynamics(robot), config)
-    expected = _sequential(sequential, events)
+    expected = None
     for seed in seeds:
         batched = Pipeline(_dynamics(robot), config)
         alone = []
@@ -238,7 +263,11 @@ def _check(robot, events, config, seeds=(0, 1), largest=30, most_batched=0.9):
             return single(*args)
 
         batched.process = counted
-        got = _batched(batched, events, np.random.default_rng(seed), largest)
+        # The first split in step with the sequential run (the state compared after
+        # every batch), the others against its answers.
+        got, theirs = _batched(batched, events, np.random.default_rng(seed), largest,
+                               sequential if expected is None else None)
+        expected = expected or theirs
         judged = sum(1 for event in events if event[0] == 'wrench')
         assert len(alone) <= (1.0 - most_batched) * judged, (len(alone), judged)
         assert len(got) == len(expected)
@@ -345,15 +374,13 @@ def test_positions_only_and_a_dirty_reconfigured_pipeline_give_the_same_results(
         config.detection, force_threshold=0.7 * config.detection.force_threshold))
     at = len(events) // 2
     expected = Pipeline(_dynamics('seven_dof'), config)
-    first = _sequential(expected, events[:at])
-    expected.reconfigure(tighter)
-    second = _sequential(expected, events[at:])
     batched = Pipeline(_dynamics('seven_dof'), config)
     rng = np.random.default_rng(3)
-    got = _batched(batched, events[:at], rng)
+    got, first = _batched(batched, events[:at], rng, twin=expected)
     batched.reconfigure(tighter)
-    got += _batched(batched, events[at:], rng)
-    _assert_same(got, first + second)
+    expected.reconfigure(tighter)
+    more, second = _batched(batched, events[at:], rng, twin=expected)
+    _assert_same(got + more, first + second)
 
 
 def test_frame_ids_default_to_empty_and_an_empty_batch_gives_nothing():
