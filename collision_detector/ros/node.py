@@ -19,7 +19,9 @@ The per-sample traffic skips rclpy's Python message objects: both inputs are tak
 and parsed by :mod:`.cdr`, and ``~/collision``, ``~/compensated_wrench`` and
 ``~/contact_point`` (one per sample while a collision is active) are published as bytes
 serialized there, those of a wake-up's samples in a row (the rare outputs, marker and
-diagnostics, are ordinary messages).
+diagnostics, are ordinary messages). A node behind its input judges the queued samples that
+need no joint state between them in one ``Pipeline.process_batch`` call, whose results are
+those of judging them one by one.
 """
 
 from collections import deque
@@ -231,7 +233,8 @@ class CollisionDetectorNode(Node):
 
         A flag that says what the previous one said may wait for the burst (see
         :meth:`_flush`); a change, above all the first unsafe flag, goes out without
-        waiting for the rest of the wake-up's samples.
+        waiting for the rest of the wake-up's samples (in a batch, as soon as the batch's
+        results are known: see :meth:`_judge_batch`).
         """
         self._flags.append(flag)
         if flag != self._last_flag:
