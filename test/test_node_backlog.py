@@ -172,34 +172,46 @@ def _backlog(context, node, joint_states, wrenches):
         driver.destroy_node()
 
 
-def test_a_lagging_node_answers_every_wrench_as_when_fed_one_by_one(context, dynamics):
-    joint_states, wrenches = _stream(dynamics)
-    twin = _node(context, '/one_by_one')
-    lagging = _node(context, '/lagging')
-    # The wall-clock limits (a wake-up's budget, the stale limit) out of reach: a burst
-    # is drained in one wake-up, every sample judged.
+def _compare(context, dynamics, seconds, wrap, name):
+    """
+    Feed a twin one by one and a lagging node a backlog of the same stream.
+
+    ``wrap(process_batch)`` replaces the lagging node's ``Pipeline.process_batch``. The
+    wall-clock limits (a wake-up's budget, the stale limit) are out of the lagging node's
+    reach: a burst is drained in one wake-up, every sample judged. Returns the twin's
+    outputs, the lagging node's, and the lagging node's error guard.
+    """
+    joint_states, wrenches = _stream(dynamics, seconds)
+    twin = _node(context, f'/one_by_one_{name}')
+    lagging = _node(context, f'/lagging_{name}')
     lagging._budget = Budget(seconds=60.0)
     lagging._lag = Lag(stale_after=math.inf)
-    batches = []
-    process_batch = lagging.pipeline.process_batch
-
-    def recorded(stamps, *args):
-        batches.append(list(stamps))
-        return process_batch(stamps, *args)
-
-    lagging.pipeline.process_batch = recorded
+    lagging.pipeline.process_batch = wrap(lagging.pipeline.process_batch)
     try:
         _one_by_one(twin, joint_states, wrenches)
         _backlog(context, lagging, joint_states, wrenches)
-        expected, got = _outputs(twin), _outputs(lagging)
+        return _outputs(twin), _outputs(lagging), lagging._guard
     finally:
         twin.destroy_node()
         lagging.destroy_node()
+
+
+def test_a_lagging_node_answers_every_wrench_as_when_fed_one_by_one(context, dynamics):
+    batches = []
+
+    def recording(process_batch):
+        def recorded(stamps, *args):
+            batches.append(list(stamps))
+            return process_batch(stamps, *args)
+        return recorded
+
+    expected, got, _ = _compare(context, dynamics, 0.6, recording, 'a')
+    wrenches = round(0.6 / WRENCH_DT)
     flags, compensated, points, markers, edges = expected
-    assert len(flags) == len(wrenches)
+    assert len(flags) == wrenches
     assert flags.count(cdr.BOOL_TRUE) > 0.2 * len(flags), 'the push was not detected'
-    assert len(compensated) > 0.9 * len(wrenches) and points and len(edges) == 2
-    assert sum(map(len, batches)) > 0.5 * len(wrenches), 'the backlog was not judged in batches'
+    assert len(compensated) > 0.9 * wrenches and points and len(edges) == 2
+    assert sum(map(len, batches)) > 0.5 * wrenches, 'the backlog was not judged in batches'
     for _, stamp in edges:  # each edge inside a batch, not at its first sample
         assert any(stamp in batch[1:] for batch in batches), stamp
     assert got[0] == flags, 'flags differ'
@@ -208,3 +220,22 @@ def test_a_lagging_node_answers_every_wrench_as_when_fed_one_by_one(context, dyn
     # The collision's start and end (logged, the arrow deleted) at the same samples.
     assert got[3] == markers, 'markers differ'
     assert got[4] == edges, 'the collision starts or ends at another sample'
+
+
+def test_an_error_in_a_batch_is_counted_and_its_samples_judged_one_by_one(context, dynamics):
+    """A batch call that raises (once) is caught; its run is judged sample by sample."""
+    calls = []
+
+    def failing_once(process_batch):
+        def failing(stamps, *args):
+            calls.append(len(stamps))
+            if len(calls) == 3:
+                raise np.linalg.LinAlgError('injected')
+            return process_batch(stamps, *args)
+        return failing
+
+    expected, got, guard = _compare(context, dynamics, 0.3, failing_once, 'b')
+    assert len(calls) > 3
+    assert guard.errors == 1 and 'LinAlgError in wrench batch' in guard.last
+    # Raised before judging any sample: the samples judged one by one answer as the twin.
+    assert got[:3] == expected[:3]

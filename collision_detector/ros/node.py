@@ -423,9 +423,9 @@ class CollisionDetectorNode(Node):
         come in a batch: :meth:`_batchable`). A changed flag is published as soon as the
         batch's results are known: that is "before the next sample is judged", the later
         samples of the batch having been judged in the same call. Should the call raise,
-        the run is judged again one sample at a time (the error is then caught at the
-        sample that raises it; samples the batch judged before it are refused as not
-        advancing: unknown, unsafe).
+        the error is counted and the run judged again one sample at a time (an error that
+        recurs is then caught at the sample that raises it; samples the batch judged
+        before it are refused as not advancing: unknown, unsafe).
         """
         pipeline = self.pipeline
         active = pipeline.collision
@@ -433,7 +433,8 @@ class CollisionDetectorNode(Node):
             results = pipeline.process_batch([sample[0] for sample in run],
                                              np.array([sample[4] for sample in run]),
                                              [sample[3] for sample in run])
-        except Exception:  # the boundary: caught per sample, below
+        except Exception as error:  # the boundary: nothing unexpected ends the node
+            self._caught('wrench batch', error)
             for sample in run:
                 self._guarded_sample(*sample)
             return
