@@ -824,7 +824,9 @@ class JointStateBuffer:
         count = windows.causal_samples
         offsets = velocities.stamps[-count:] - self.latest_stamp
         weights, noise, bound = self._causal_terms(offsets, windows.causal_order)
-        fitted = weights @ velocities.values[-count:]
+        # np.dot: the BLAS product @ makes, without the generalized ufunc's dispatch (a
+        # third of the cost at this size).
+        fitted = np.dot(weights, velocities.values[-count:])
         return KinematicState(q=self._positions.values[-1].copy(), dq=fitted[0],
                               ddq=fitted[1], ddq_uncertainty=bound, ddq_noise=noise), None
 

@@ -148,9 +148,10 @@ def _widening(sensitivity: np.ndarray, squared: np.ndarray,
 
     """
     motion, variance = parts
+    # np.dot: the BLAS products @ makes, with less dispatch for these small ones.
     if variance is None:
-        return sensitivity @ motion
-    return sensitivity @ motion + 3.0 * np.sqrt(squared @ variance)
+        return np.dot(sensitivity, motion)
+    return np.dot(sensitivity, motion) + 3.0 * np.sqrt(np.dot(squared, variance))
 
 
 def _held_nodes(span: float) -> Tuple[np.ndarray, np.ndarray]:
@@ -321,7 +322,7 @@ class LoadPredictor:
             known = self._causal_parts = (state.ddq_uncertainty, state.ddq_noise,
                                           _widening_parts(state))
         self._immediate.append(Prediction(
-            stamp=stamp, load=bias + accel @ state.ddq,
+            stamp=stamp, load=bias + np.dot(accel, state.ddq),
             widening=_widening(sensitivity, squared, known[2]), state=state,
             sensitivity=sensitivity, acceleration=accel))
         self._settle_up_to(stamp - joints.lookahead + joints.tolerance, sensitivity, squared)

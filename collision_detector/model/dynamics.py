@@ -198,10 +198,11 @@ class RobotDynamics:
         com_frame.translation = self._com[0]
         transform = (self.sensor_M_base * com_frame).toDualActionMatrix()
         np.negative(transform, out=transform)
-        accel = transform @ centroidal
+        # np.dot: the BLAS products @ makes, with less dispatch for these small ones.
+        accel = np.dot(transform, centroidal)
         if not self._direct:
             accel = accel @ self._selection
-        return self._base_load + transform @ (variation @ dq - self._weight), accel
+        return self._base_load + np.dot(transform, np.dot(variation, dq) - self._weight), accel
 
     def sensor_wrench_and_payload_map(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
                                       ) -> Tuple[np.ndarray, np.ndarray]:
