@@ -498,6 +498,7 @@ def _bad_messages(q, dq):
         'duplicate names': (['j1', 'j2', 'j3', 'j2'], list(q) + [q[1]], list(dq) + [dq[1]]),
         'nan position': (list(NAMES), [q[0], math.nan, q[2]], list(dq)),
         'inf position': (list(NAMES), [q[0], q[1], math.inf], list(dq)),
+        'no names': ([], [], []),
     }
 
 
@@ -518,6 +519,16 @@ def test_bad_message_is_reported_and_not_stored(case):
     np.testing.assert_allclose(state.q, q, atol=1e-12)
     assert buffer.add(t, NAMES, q, dq) is None
     assert buffer.latest_stamp == t
+
+
+def test_an_empty_first_message_is_refused_and_the_next_good_one_stored():
+    buffer = JointStateBuffer(NAMES)
+    problem = buffer.add(T0, [], [], [])
+    assert isinstance(problem, str) and 'j1' in problem
+    assert buffer.latest_stamp == -math.inf
+    q, dq = _quadratic(T0)
+    assert buffer.add(T0, NAMES, q, dq) is None
+    assert buffer.latest_stamp == T0
 
 
 @pytest.mark.parametrize('bad', ['short', 'long', 'nan', 'inf'])
