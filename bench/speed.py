@@ -39,9 +39,11 @@ PINOCCHIO_METHODS = ('load_terms', 'sensor_wrench', 'sensor_wrench_and_payload_m
 PUSHES = {'paper': (2, 1, TABLE2_FORCES[4]), 'six_dof': (2, 1, TABLE2_FORCES[1]),
           'seven_dof': (4, 1, TABLE2_FORCES[1])}
 ROBOTS = ('paper', 'six_dof', 'seven_dof')
-FULL = {'free': 1.0, 'push': 1.2, 'repeats': 3, 'micro': 5000}
-QUICK = {'free': 0.15, 'push': 0.1, 'repeats': 1, 'micro': 50}
+FULL = {'free': 1.0, 'push': 1.2, 'repeats': 3, 'micro': 5000, 'jittered': 2.0}
+QUICK = {'free': 0.15, 'push': 0.1, 'repeats': 1, 'micro': 50, 'jittered': 0.5}
 BATCH_SIZES = (1, 5, 10, 20)  # wrench samples per joint state
+JITTERS = (0.0, 5e-6, 20e-6, 50e-6)  # s; 1σ of the joint-state stamps' jitter
+JITTER_SKIP = 0.2  # s; joint states before this (the history filling) are not timed
 
 
 def _events(robot: str, plan: dict):
@@ -503,6 +505,74 @@ def batches_markdown(timed: dict, plan: dict) -> str:
     return '\n'.join(md)
 
 
+def _jittered_events(robot: str, duration: float, jitter: float, seed: int = 7) -> list:
+    """
+    Return the cell's events over ``duration`` s of free motion, joint states jittered.
+
+    Each joint state's stamp moves by a Gaussian draw of ``jitter`` s (1σ) and its
+    positions and velocities by the motion's change over that time, their encoder noise
+    kept: the stamps are right, only irregular, as a real driver's.
+    """
+    motion = common.cycle(robot)
+    cell = SimulatedCell(common.dynamics(robot), motion, (), CellConfig())
+    events = list(cell.run(duration))
+    if jitter > 0.0:
+        index = [i for i, event in enumerate(events) if event[0] == 'joint_state']
+        grid = np.array([events[i][1] for i in index])
+        true = grid + np.random.default_rng(seed).normal(0.0, jitter, grid.size)
+        q_grid, dq_grid, _ = motion.state(grid)
+        q_true, dq_true, _ = motion.state(true)
+        for k, i in enumerate(index):
+            _, _, names, q, dq = events[i]
+            events[i] = ('joint_state', float(true[k]), names, q + (q_true[k] - q_grid[k]),
+                         None if dq is None else dq + (dq_true[k] - dq_grid[k]))
+        events.sort(key=lambda event: event[1])
+    return events
+
+
+def jitter_timings(plan: dict) -> dict:
+    """
+    Time ``add_joint_state`` on joint states stamped on the grid and with jitter.
+
+    Returns {(robot, jitter): statistics} over the joint states after ``JITTER_SKIP``
+    (µs); the wrenches are fed through ``process`` between them, untimed.
+    """
+    result = {}
+    clock = time.perf_counter_ns
+    for robot in ROBOTS:
+        for jitter in JITTERS:
+            events = _jittered_events(robot, plan['jittered'], jitter)
+            times = []
+            for _ in range(plan['repeats']):
+                pipeline = Pipeline(common.dynamics(robot), common.pipeline_config(robot))
+                for event in events:
+                    if event[0] == 'joint_state':
+                        start = clock()
+                        pipeline.add_joint_state(*event[1:])
+                        elapsed = clock() - start
+                        if event[1] >= JITTER_SKIP:
+                            times.append(elapsed)
+                    else:
+                        pipeline.process(event[1], event[2])
+            result[(robot, jitter)] = _stats(times)
+    return result
+
+
+def jitter_markdown(timed: dict, plan: dict) -> str:
+    """Return the markdown of :func:`jitter_timings`."""
+    md = ['## Speed: joint-state stamps with jitter\n',
+          f"Events: {plan['jittered']} s free motion, 1 kHz wrenches, 500 Hz joint states "
+          'stamped on the grid or with Gaussian jitter (1σ), the positions and velocities '
+          f"taken at the jittered (true) times, x{plan['repeats']}. µs per "
+          f'`add_joint_state` (causal and settled estimates) after the first {JITTER_SKIP} s '
+          '(the history filling).\n']
+    rows = [[common.ROBOT_LABELS[robot], 'grid' if jitter == 0.0 else f'{jitter * 1e6:.0f} µs',
+             stats['count'], common.fmt(stats['median'], 1), common.fmt(stats['p99'], 1)]
+            for (robot, jitter), stats in timed.items()]
+    md.append(common.md_table(['robot', 'stamps', 'joint states', 'median', 'p99'], rows))
+    return '\n'.join(md)
+
+
 # Run in a subprocess with another tree's collision_detector (the baseline) imported first:
 # its submodules then load from that tree, the benchmark's own code from this one.
 _BASELINE_SCRIPT = """
@@ -552,7 +622,8 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
                 f"{plan['micro']} random states for the compensation")
     _fig(results, micro, facts, figures / 'speed.png', settings)
     markdown = (_markdown(results, micro, profiles, plan, settings) + '\n\n'
-                + batches_markdown(batches(plan), plan) + '\n\n' + model_sources(plan))
+                + batches_markdown(batches(plan), plan) + '\n\n'
+                + jitter_markdown(jitter_timings(plan), plan) + '\n\n' + model_sources(plan))
     if before is not None:
         markdown = _side_by_side(results, before, baseline['ref']) + '\n' + markdown
     headline = _headline(results, micro)
@@ -717,6 +788,9 @@ def _markdown(results, micro, profiles, plan, settings) -> str:
 
 
 if __name__ == '__main__':
-    # The batch table alone: python -m bench.speed [--quick]
+    # The batch and jitter tables alone: python -m bench.speed [--quick] [--jitter]
+    # (--jitter: the jitter table only).
     chosen = QUICK if '--quick' in sys.argv[1:] else FULL
-    print(batches_markdown(batches(chosen), chosen))
+    if '--jitter' not in sys.argv[1:]:
+        print(batches_markdown(batches(chosen), chosen) + '\n')
+    print(jitter_markdown(jitter_timings(chosen), chosen))
