@@ -445,9 +445,72 @@ _RENEW_EVERY = 32
 _NOISE_SAMPLES = 128
 
 
+# A window's samples within this many periods of the grid (whole periods from the stamp
+# for q̇ measured at the stamps, and a half more for q̇ differenced from positions at their
+# midpoints) share the fit built on the grid, the timing error bounded (:func:`_off_grid`);
+# offsets within the geometry key's own rounding of the grid (a regular stream) keep their
+# own fit.
+_GRID_TOLERANCE = 0.4
+_ON_GRID = 0.0005
+
+
 def _pattern(offsets: np.ndarray, period: float) -> bytes:
     """Key of a window's geometry: offsets in thousandths of a period (their bytes)."""
     return np.rint(offsets * (1000.0 / period)).astype(np.int64).tobytes()
+
+
+def _off_grid(offsets: np.ndarray, period: float
+              ) -> Optional[Tuple[bytes, np.ndarray, np.ndarray, float]]:
+    """
+    Place a jittered window's samples on the nominal grid.
+
+    A real driver's stamps jitter (by 10 µs or more), so the offsets of successive windows
+    never repeat and a fit per exact geometry would be built at every joint state. The fit
+    built on the grid is applied instead: the samples v(τ_i) differ from its v(τ̃_i) by
+    δ_i q̈(ξ_i), ξ_i between τ̃_i and τ_i, and with |δ_i| known every row r of the fit errs
+    by at most (|r| · |δ|) A, A a bound on |q̈| over the window (:func:`_timing_slack`).
+    The value's error, (w_0 · δ) q̈ to first order (all of it for a stamp between the
+    samples, every δ_i alike), is taken off with the estimated q̈.
+
+    Parameters
+    ----------
+    offsets : numpy.ndarray
+        (m,) sample times relative to the stamp, s.
+    period : float
+        s; the stream's period.
+
+    Returns
+    -------
+    (bytes, numpy.ndarray, numpy.ndarray, float) or None
+        The grid's key, the offsets on the grid τ̃ (s), δ = τ - τ̃ (s) and the span max |ξ|
+        (s);
+        None for offsets on the grid (within ``_ON_GRID`` periods), further off it than
+        ``_GRID_TOLERANCE`` periods, or two on one point of it.
+
+    """
+    # The grid's phase, whole or half periods, is the oldest sample's.
+    phase = 0.5 * (int(np.rint(offsets[0] * (2.0 / period))) % 2)
+    units = np.rint(offsets * (1.0 / period) - phase) + phase
+    nominal = units * period
+    delta = offsets - nominal
+    worst = float(np.maximum.reduce(np.abs(delta)))
+    if (not _ON_GRID * period < worst <= _GRID_TOLERANCE * period
+            or not np.logical_and.reduce(units[1:] > units[:-1])):
+        return None
+    span = max(-float(offsets[0]), float(offsets[-1])) + worst
+    return (2.0 * units).astype(np.int64).tobytes(), nominal, delta, span
+
+
+def _timing_slack(gain: float, ddq: np.ndarray, bound: np.ndarray, span: float,
+                  max_jerk: float) -> np.ndarray:
+    """
+    Bound |q̈| over a jittered window, rad/s^2, per joint.
+
+    Over the span s |q̈(ξ)| <= |q̈(0)| + J s, and |q̈(0)| <= |q̈̂| + E + K A with E the bound
+    on the grid's samples and K A the timing error (K, ``gain``, the error per unit of the
+    bound A on |q̈|, 0 <= K < 1), so A = (|q̈̂| + E + J s) / (1 - K).
+    """
+    return (np.abs(ddq) + bound + max_jerk * span) * (1.0 / (1.0 - gain))
 
 
 @dataclass(frozen=True)
@@ -487,6 +550,12 @@ class _CentredWindow:
     gains: np.ndarray
     noise: np.ndarray
     scanned: int
+
+
+def _causal_weights(offsets: np.ndarray, order: int) -> Tuple[np.ndarray, float, float]:
+    """Return the causal fit's weights (order + 1, m), ∫|K| (s) and ‖w‖ (1/s) of its slope."""
+    weights = fit_weights(offsets, order)
+    return weights, jerk_gain(offsets, weights[1]), float(np.linalg.norm(weights[1]))
 
 
 def _centred_window(offsets: np.ndarray, older: int) -> _CentredWindow:
@@ -592,6 +661,9 @@ class JointStateBuffer:
         self._windows: Optional[Windows] = None
         self._windows_cache: Dict[tuple, Windows] = {}
         self._weights_cache: Dict[tuple, tuple] = {}
+        # The fits built on the grid for jittered windows (see _off_grid), by grid period.
+        self._grid_cache: Dict[tuple, tuple] = {}
+        self._grid_period = 0.0
         self._velocity_total = 0
         self._derived_at = 0
         self._midpoint = False
@@ -613,6 +685,7 @@ class JointStateBuffer:
         self.config = replace(config, capacity=self.config.capacity)
         self._windows_cache.clear()
         self._weights_cache.clear()
+        self._grid_cache.clear()
         self._causal = None
         if self._windows is not None:
             self._derive()
@@ -706,7 +779,14 @@ class JointStateBuffer:
     def _derive(self):
         midpoint = self._midpoint
         self._derived_at = self._velocity_total
-        period = float(_median(np.diff(self._positions.stamps[-_NOISE_SAMPLES:])))
+        spacings = np.diff(self._positions.stamps[-_NOISE_SAMPLES:])
+        period = float(_median(spacings))
+        # The grid jittered windows are placed on (_off_grid): the mean of the regular
+        # spacings, which jitter moves far less than their median (by 0.5 µs for 50 µs over
+        # 128 samples, against 8 µs), kept while within a thousandth of it.
+        spacing = float(np.mean(spacings[np.abs(spacings - period) < 0.5 * period]))
+        if abs(spacing - self._grid_period) > 1e-3 * spacing:
+            self._grid_period = spacing
         noise = velocity_noise(self._velocities.values[-_NOISE_SAMPLES:], midpoint)
         # Windows change in steps of an eighth of an octave of rate or noise: the choice
         # does not chatter with the estimates' scatter, and each is derived once.
@@ -764,43 +844,119 @@ class JointStateBuffer:
 
     def _causal_terms(self, offsets: np.ndarray, order: int) -> tuple:
         """
-        Return the causal fit's value and slope weights (2, m) and its q̈ noise and bound.
+        Return the causal fit's weights, noise and bound, and a jittered window's slack.
 
-        Windows of one geometry (offsets to a thousandth of a period) share the weights
-        (cached); the noise ‖w‖σ and the bound J ∫|K| + 3‖w‖σ (rad/s², per joint) change
-        only with σ, so the newest window's are kept until the stream is measured again,
-        and successive causal states share those arrays (read only).
+        The value and slope weights (2, m) of windows of one geometry (offsets to a
+        thousandth of a period) are shared (cached); the noise ‖w‖σ and the bound
+        J ∫|K| + 3‖w‖σ (rad/s², per joint) change only with σ, so the newest window's are
+        kept until the stream is measured again, and successive causal states share those
+        arrays (read only). A jittered window takes the fit built on the grid
+        (:func:`_off_grid`), its slack (K, span in s) for :func:`_timing_slack` and the
+        value's timing error per unit of q̈ (w_0 · δ, s); else None.
         """
         key = (order, _pattern(offsets, self._windows.period))
         memo = self._causal_memo
         if memo is not None and memo[0] == key:
-            return memo[1]
+            return memo[1], None
         cached = self._weights_cache.get(key)
         if cached is None:
+            jittered = _off_grid(offsets, self._grid_period)
+            if jittered is not None:
+                on_grid = self._grid_causal(order, jittered)
+                if on_grid is not None:
+                    return on_grid
             if len(self._weights_cache) > 256:
                 self._weights_cache.clear()
-            weights = fit_weights(offsets, order)
-            cached = (weights, jerk_gain(offsets, weights[1]), float(np.linalg.norm(weights[1])))
+            cached = _causal_weights(offsets, order)
             self._weights_cache[key] = cached
+        terms = self._causal_bounds(cached)
+        self._causal_memo = (key, terms)
+        return terms, None
+
+    def _grid_causal(self, order: int, jittered: tuple) -> Optional[tuple]:
+        """Return a jittered window's terms and slack from the fit on the grid (or None)."""
+        grid_key, nominal, delta, span = jittered
+        key = ('grid', order, grid_key, self._grid_period)
+        memo = self._causal_memo
+        if memo is None or memo[0] != key:
+            cached = self._grid_cache.get(key)
+            if cached is None:
+                if len(self._grid_cache) > 256:
+                    self._grid_cache.clear()
+                cached = self._grid_cache[key] = _causal_weights(nominal, order)
+            memo = self._causal_memo = (key, self._causal_bounds(cached))
+        weights = memo[1][0]
+        gain = float(np.dot(np.abs(weights[1]), np.abs(delta)))
+        # A timing error near the bound itself is too much to bound this way.
+        if gain >= 0.5:
+            return None
+        return memo[1], (gain, span, float(np.dot(weights[0], delta)))
+
+    def _causal_bounds(self, cached: tuple) -> tuple:
+        """Return the weights (2, m), the q̈ noise and bound (read only) of a causal fit."""
         weights, gain, norm = cached
         noise = norm * self._noise
         bound = self.config.max_jerk * gain + 3.0 * noise
         noise.setflags(write=False)
         bound.setflags(write=False)
-        terms = (weights[:2], noise, bound)
-        self._causal_memo = (key, terms)
-        return terms
+        return weights[:2], noise, bound
 
-    def _centred_window(self, offsets: np.ndarray, older: int) -> _CentredWindow:
-        """Return the centred fit over ``offsets[older:]`` and its steps' shapes; cached."""
+    def _centred_window(self, offsets: np.ndarray, older: int
+                        ) -> Tuple[_CentredWindow, Optional[tuple]]:
+        """
+        Return the centred fit over ``offsets[older:]`` and its steps' shapes; cached.
+
+        A jittered window takes the fit built on the grid (:func:`_off_grid`), with its
+        slack: |r| · |δ| per row r of the operator (s per unit of the bound on |q̈|), K of
+        the own scan, the span (s) and the value's timing error per unit of q̈ (w_0 · δ,
+        s); else None.
+        """
         key = ('centred', older, _pattern(offsets, self._windows.period))
         cached = self._weights_cache.get(key)
-        if cached is None:
-            if len(self._weights_cache) > 256:
-                self._weights_cache.clear()
-            cached = _centred_window(offsets, older)
-            self._weights_cache[key] = cached
-        return cached
+        if cached is not None:
+            return cached, None
+        jittered = _off_grid(offsets, self._grid_period)
+        if jittered is not None:
+            grid_key, nominal, delta, span = jittered
+            grid = ('centred', older, grid_key, self._grid_period)
+            entry = self._grid_cache.get(grid)
+            if entry is None:
+                if len(self._grid_cache) > 256:
+                    self._grid_cache.clear()
+                window = _centred_window(nominal, older)
+                entry = self._grid_cache[grid] = (window, np.abs(window.operator))
+            window, magnitude = entry
+            reach = np.dot(magnitude, np.abs(delta))
+            steps, count = window.steps, window.count
+            gain = float(reach[1]) + float(np.max(
+                window.gains[:count] * reach[steps:steps + count], initial=0.0))
+            if gain < 0.5:
+                return window, (reach, gain, span, float(np.dot(window.operator[0], delta)))
+        if len(self._weights_cache) > 256:
+            self._weights_cache.clear()
+        cached = _centred_window(offsets, older)
+        self._weights_cache[key] = cached
+        return cached, None
+
+    def _jittered_bound(self, window: _CentredWindow, slack: tuple, evidence: np.ndarray,
+                        sigma: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """
+        Bound the centred q̈ error of a jittered window fitted on the grid, rad/s^2.
+
+        The grid's samples would give every step evidence within |S| + (|r| · |δ|) A and
+        the estimate within (|w| · |δ|) A of this one (:func:`_off_grid`); A rests on the
+        own scan's bound, which the history scan only tightens.
+        """
+        reach, gain, span, _ = slack
+        steps, count = window.steps, window.count
+        noise = 3.0 * sigma
+        own = np.maximum(np.maximum.reduce(window.gains[:count] * evidence[:, :count]
+                                           + window.noise[:count] * noise[:, None], axis=1),
+                         window.norm * noise)
+        magnitude = _timing_slack(gain, ddq, own, span, self.config.max_jerk)
+        inflated = evidence + reach[None, steps:] * magnitude[:, None]
+        return (_step_bound(window, inflated, sigma, self.config.history_evidence)
+                + reach[1] * magnitude)
 
     def causal(self) -> Tuple[Optional[KinematicState], Optional[str]]:
         """
@@ -823,10 +979,15 @@ class JointStateBuffer:
             return None, 'joint-state history warming up (q̈ not yet bounded)'
         count = windows.causal_samples
         offsets = velocities.stamps[-count:] - self.latest_stamp
-        weights, noise, bound = self._causal_terms(offsets, windows.causal_order)
+        (weights, noise, bound), slack = self._causal_terms(offsets, windows.causal_order)
         # np.dot: the BLAS product @ makes, without the generalized ufunc's dispatch (a
         # third of the cost at this size).
         fitted = np.dot(weights, velocities.values[-count:])
+        if slack is not None:
+            gain, span, drift = slack
+            bound = bound + gain * _timing_slack(gain, fitted[1], bound, span,
+                                                 self.config.max_jerk)
+            fitted[0] -= drift * fitted[1]
         return KinematicState(q=self._positions.values[-1].copy(), dq=fitted[0],
                               ddq=fitted[1], ddq_uncertainty=bound, ddq_noise=noise), None
 
@@ -909,7 +1070,7 @@ class JointStateBuffer:
         if hi > len(v_stamps):
             return None, 'joint states do not reach the look-ahead past the stamp yet'
         start = min(past, lo)
-        window = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
+        window, slack = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
         # One product gives the fit, its residual and the evidence of each jerk step (the
         # residual along the step's shape). The reductions are the ufuncs' own (the
         # array methods wrap them in Python).
@@ -926,9 +1087,13 @@ class JointStateBuffer:
         dof = steps - 7
         spread = np.sqrt(np.maximum(left, 0.0) / dof) if dof > 0 else 0.0
         sigma = np.maximum(spread, self._noise)
-        bound = _step_bound(window, evidence, sigma, self.config.history_evidence)
-        noise = window.norm * sigma
         ddq = result[1]
+        if slack is None:
+            bound = _step_bound(window, evidence, sigma, self.config.history_evidence)
+        else:
+            bound = self._jittered_bound(window, slack, evidence, sigma, ddq)
+            result[0] -= slack[3] * ddq
+        noise = window.norm * sigma
         return KinematicState(q=_interpolate(self._positions, stamp, ddq), dq=result[0],
                               ddq=ddq, ddq_uncertainty=bound, ddq_noise=noise), None
 

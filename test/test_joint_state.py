@@ -10,6 +10,7 @@ attains it); the noise figures come from least-squares theory.
 
 import math
 
+from collision_detector import joint_state
 from collision_detector.joint_state import derive_windows
 from collision_detector.joint_state import fit_weights
 from collision_detector.joint_state import jerk_gain
@@ -653,3 +654,87 @@ def test_centred_estimate_across_a_gap_in_the_stream():
             assert np.all(np.isfinite(state.ddq_uncertainty))
         else:
             assert 'look-ahead' in reason
+
+
+# A real driver's stamps jitter (its update loop, its clock): 1σ of 5, 20 and 50 µs here,
+# q and q̇ taken at the jittered, true, times.
+JITTERS = (5e-6, 20e-6, 50e-6)
+
+
+def _jittered(count, jitter, seed, start=T0):
+    """Return ``count`` stamps 2 ms apart from ``start``, each off by N(0, jitter) (s)."""
+    return start + H * np.arange(count) + np.random.default_rng(seed).normal(0.0, jitter, count)
+
+
+@pytest.mark.parametrize('jitter', JITTERS)
+def test_causal_bound_holds_on_jittered_stamps(jitter):
+    # Random jerk within ±max_jerk about a large q̈ (15 rad/s²): a window fitted for the
+    # grid and applied to the jittered samples errs by δ q̈, which the bound must cover at
+    # every sample (the oracle: the motion's analytic q̈).
+    config = JointStateConfig()
+    rng = np.random.default_rng(5)
+    cells = rng.uniform(0.001, 0.02, 200)
+    jerks = np.repeat(rng.uniform(-1.0, 1.0, 200) * config.max_jerk,
+                      np.maximum((cells / 1e-4).astype(int), 1))
+    motion = _JerkMotion(jerks, 1e-4, T0, a0=15.0)
+    stamps = _jittered(int(jerks.size * 1e-4 / H) - 1, jitter, 6)
+    buffer, rows = _run_one_joint(motion, stamps[stamps > T0], noise=2e-5, seed=7)
+    truth, estimate, bound = rows.T
+    error = np.abs(estimate - truth)
+    assert np.all(error <= bound), (np.max(error / bound), jitter)
+    assert np.max(error / bound) > 0.3
+
+
+def _jittered_ramps_run(jitter, velocities, seed=2):
+    """Run the seed's cycle at 3x on jittered stamps, exact q̇ (or positions); errors, bounds."""
+    cycle = faster_cycle(3.0)
+    buffer = JointStateBuffer(NAMES, JointStateConfig(capacity=4096))
+    stamps = _jittered(int(cycle.period / H) + 40, jitter, seed)
+    for t in stamps:
+        q, dq, _ = cycle.state(t - T0)
+        assert buffer.add(t, NAMES, q, dq if velocities else ()) is None
+    errors, bounds = [], []
+    for t in stamps[60:-30]:
+        state, reason = buffer.state_at(float(t), centred=True)
+        assert reason is None
+        errors.append(np.abs(state.ddq - cycle.state(t - T0)[2]))
+        bounds.append(state.ddq_uncertainty)
+    return np.array(errors), np.array(bounds)
+
+
+@pytest.mark.parametrize('velocities', [True, False])
+@pytest.mark.parametrize('jitter', JITTERS)
+def test_centred_bound_holds_through_acceleration_ramps_on_jittered_stamps(jitter, velocities):
+    # As on the grid (the ramp corners' jerk steps covered at every stamp), with the
+    # timing error of the window fitted for the grid on top.
+    errors, bounds = _jittered_ramps_run(jitter, velocities)
+    assert np.all(errors <= bounds + 1e-9), (np.max(errors / bounds), jitter)
+    assert np.max(errors / bounds) > 0.5
+
+
+@pytest.mark.parametrize('jitter', (0.0,) + JITTERS)
+def test_jittered_stamps_share_the_windows_built_on_the_grid(jitter, monkeypatch):
+    # 2 s of 500 Hz joint states with encoder noise, the causal and the centred estimate at
+    # every joint state as the predictor asks for them: the fits are built while the
+    # history fills and when the stream is measured anew, not per joint state (a geometry
+    # key to a thousandth of a period built 1.5 of them per jittered joint state).
+    builds = []
+    for name in ('fit_weights', '_centred_window'):
+        built = getattr(joint_state, name)
+        monkeypatch.setattr(joint_state, name,
+                            lambda *args, built=built: builds.append(1) or built(*args))
+    buffer = JointStateBuffer(NAMES, JointStateConfig(capacity=4096))
+    cycle = faster_cycle(1.0)
+    rng = np.random.default_rng(3)
+    stamps = _jittered(1000, jitter, 4)
+    counted = 0
+    for index, t in enumerate(stamps):
+        q, dq, _ = cycle.state(t - T0)
+        buffer.add(t, NAMES, q + 1e-6 * rng.standard_normal(3),
+                   dq + 2e-4 * rng.standard_normal(3))
+        state, _ = buffer.causal()
+        settled, _ = buffer.state_at(float(stamps[max(index - 12, 0)]), centred=True)
+        if index == 250:
+            assert state is not None and settled is not None
+            counted = len(builds)
+    assert len(builds) - counted <= 20, len(builds) - counted
