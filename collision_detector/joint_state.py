@@ -449,8 +449,12 @@ _NOISE_SAMPLES = 128
 # for q̇ measured at the stamps, and a half more for q̇ differenced from positions at their
 # midpoints) share the fit built on the grid, the timing error bounded (:func:`_off_grid`);
 # offsets within the geometry key's own rounding of the grid (a regular stream) keep their
-# own fit.
+# own fit. Only a stream whose spacings spread by at most _GRID_SPREAD periods (1.48 times
+# their median absolute deviation: √2 times the stamps' jitter) is placed on the grid; a
+# more irregular one (samples anywhere between the grid's points) keeps the exact fits,
+# whose bounds the timing error would loosen.
 _GRID_TOLERANCE = 0.4
+_GRID_SPREAD = 0.1
 _ON_GRID = 0.0005
 
 
@@ -485,9 +489,11 @@ def _off_grid(offsets: np.ndarray, period: float
         The grid's key, the offsets on the grid τ̃ (s), δ = τ - τ̃ (s) and the span max |ξ|
         (s);
         None for offsets on the grid (within ``_ON_GRID`` periods), further off it than
-        ``_GRID_TOLERANCE`` periods, or two on one point of it.
+        ``_GRID_TOLERANCE`` periods, or two on one point of it, and for no grid (period 0).
 
     """
+    if period == 0.0:
+        return None
     # The grid's phase, whole or half periods, is the oldest sample's.
     phase = 0.5 * (int(np.rint(offsets[0] * (2.0 / period))) % 2)
     units = np.rint(offsets * (1.0 / period) - phase) + phase
@@ -783,10 +789,15 @@ class JointStateBuffer:
         period = float(_median(spacings))
         # The grid jittered windows are placed on (_off_grid): the mean of the regular
         # spacings, which jitter moves far less than their median (by 0.5 µs for 50 µs over
-        # 128 samples, against 8 µs), kept while within a thousandth of it.
-        spacing = float(np.mean(spacings[np.abs(spacings - period) < 0.5 * period]))
-        if abs(spacing - self._grid_period) > 1e-3 * spacing:
-            self._grid_period = spacing
+        # 128 samples, against 8 µs), kept while within a thousandth of it; none (0) for
+        # an irregular stream.
+        deviations = np.abs(spacings - period)
+        if 1.4826 * float(_median(deviations)) > _GRID_SPREAD * period:
+            self._grid_period = 0.0
+        else:
+            spacing = float(np.mean(spacings[deviations < 0.5 * period]))
+            if abs(spacing - self._grid_period) > 1e-3 * spacing:
+                self._grid_period = spacing
         noise = velocity_noise(self._velocities.values[-_NOISE_SAMPLES:], midpoint)
         # Windows change in steps of an eighth of an octave of rate or noise: the choice
         # does not chatter with the estimates' scatter, and each is derived once.
