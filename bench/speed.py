@@ -479,7 +479,7 @@ def batches_markdown(timed: dict, plan: dict) -> str:
     md = ['## Speed: wrench samples in batches (`Pipeline.process_batch`)\n',
           f"Events: {plan['free']} s free motion then a {plan['push']} s push while moving, "
           f"x{plan['repeats']} passes of each side, alternating on the same events. k wrench "
-          'samples per joint state (500 Hz joint states, 500 k Hz wrenches; 5 kHz gives '
+          'samples per joint state (500 Hz joint states, 500·k Hz wrenches; 5 kHz gives '
           'k = 10), fed as the node takes them: a run of k at once through `process_batch` '
           '("batch"; runs shorter than `batched_from`, 5, it hands to `process`) or one at '
           'a time through `process` ("process"); "on time": each '
