@@ -46,15 +46,19 @@ JITTERS = (0.0, 5e-6, 20e-6, 50e-6)  # s; 1σ of the joint-state stamps' jitter
 JITTER_SKIP = 0.2  # s; joint states before this (the history filling) are not timed
 
 
-def _events(robot: str, plan: dict):
-    """Return the cell's events over free motion then one push (all while moving)."""
+def _pushed_cell(robot: str, plan: dict, wrench_rate: float = 1000.0):
+    """Return the cell with free motion then one push while moving, and the push."""
     dynamics = common.dynamics(robot)
     motion = common.cycle(robot)
     link, segment, direction = PUSHES[robot]
-    onset = plan['free']
-    push = surface_push(dynamics, motion, link, segment, 0.5, direction, onset,
+    push = surface_push(dynamics, motion, link, segment, 0.5, direction, plan['free'],
                         duration=plan['push'], wander_deg=5.0)
-    cell = SimulatedCell(dynamics, motion, (push,), CellConfig())
+    return SimulatedCell(dynamics, motion, (push,), CellConfig(wrench_rate=wrench_rate)), push
+
+
+def _events(robot: str, plan: dict):
+    """Return the cell's events over free motion then one push (all while moving)."""
+    cell, push = _pushed_cell(robot, plan)
     return list(cell.run(push.release)), push
 
 
@@ -393,12 +397,7 @@ def _batch_events(robot: str, plan: dict, size: int, lag: float) -> list:
     wrenches); ``lag``: joint states taken that long (s) before the wrenches of their
     stamp, as a node that lags takes them.
     """
-    dynamics = common.dynamics(robot)
-    motion = common.cycle(robot)
-    link, segment, direction = PUSHES[robot]
-    push = surface_push(dynamics, motion, link, segment, 0.5, direction, plan['free'],
-                        duration=plan['push'], wander_deg=5.0)
-    cell = SimulatedCell(dynamics, motion, (push,), CellConfig(wrench_rate=500.0 * size))
+    cell, push = _pushed_cell(robot, plan, 500.0 * size)
     # The joint states run ``lag`` past the last wrench, as they would go on.
     events = sorted((event for event in cell.run(push.release + lag)
                      if event[0] == 'joint_state' or event[1] < push.release),

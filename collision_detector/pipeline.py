@@ -437,6 +437,24 @@ class Pipeline:
         """Whether a collision is active."""
         return self.detector.active
 
+    def could_reset(self, stamps: Sequence[float]) -> bool:
+        """
+        Whether judging samples at ``stamps`` (s) in turn could make the pipeline reset.
+
+        A reset (time jumping back) needs a sample stamped more than the joint states'
+        timeout before the last one judged; the samples judged on the way count with their
+        stamps (an upper bound on the last one judged: a sample the pipeline refuses does
+        not move it).
+        """
+        timeout = self.config.joint_state.timeout
+        latest = self._last_stamp
+        for stamp in stamps:
+            if stamp < latest - timeout:
+                return True
+            if stamp > latest:
+                latest = stamp
+        return False
+
     def _time_jumped_back(self, stamp: float, latest: float) -> bool:
         return stamp < latest - self.config.joint_state.timeout
 
@@ -539,10 +557,25 @@ class Pipeline:
         excess, calm = judge(compensated, thresholds, nominal, release_ratio,
                              lambda: self.predictor.error_set(stamp, nominal),
                              config.detection.set_margin)
+        return self._conclude(stamp, wrench, compensated, thresholds, excess, calm)
 
+    def _conclude(self, stamp: float, wrench: np.ndarray, compensated: np.ndarray,
+                  thresholds: np.ndarray, excess: float, calm: bool,
+                  ahead: Optional[Tuple[tuple, int]] = None) -> SampleResult:
+        """
+        Settle, decide and report one judged sample (its stamp already taken as the last).
+
+        ``ahead``: for a sample of a batch due at once, the settled stage's numbers made
+        for it beforehand (:meth:`SettledStage.judge`) and its row there; None: the
+        settled stage runs on what the joint states now cover.
+        """
         was_active = self.detector.active
         self.settled.add(stamp, wrench)
-        settled = self.settled.run(self.bias, self._thresholds, release_ratio)
+        if ahead is None:
+            settled = self.settled.run(self.bias, self._thresholds,
+                                       self.config.detection.release_ratio)
+        else:
+            settled = self.settled.feed(*ahead)
         active = self.detector.update(stamp, excess, calm)
         if not active:
             self.settled.end_contact()
@@ -656,11 +689,12 @@ class Pipeline:
         if reason is not None:
             self._jumped_back = 0
             return self._unknown(stamp, reason)
-        settled_row = None
+        ahead = None
         if prepared.due[row]:
             settled_row = prepared.settled_rows.get(i)
             if settled_row is None or self.settled.waiting:
                 return None
+            ahead = (prepared.settled, settled_row)
         self._jumped_back = 0
         self._last_stamp = stamp
         excess, calm = prepared.excess[row], prepared.calm[row]
@@ -672,20 +706,8 @@ class Pipeline:
                 beyond = set_excess(compensated, nominal, found)
                 if beyond > excess:
                     excess = beyond
-        was_active = self.detector.active
-        self.settled.add(stamp, wrench)
-        if settled_row is None:
-            settled = self.settled.run(self.bias, nominal, self.config.detection.release_ratio)
-        else:
-            settled = self.settled.feed(prepared.settled, settled_row)
-        active = self.detector.update(stamp, excess, calm)
-        if not active:
-            self.settled.end_contact()
-        self._settled_for_tare.clear()
-        return SampleResult(stamp=stamp, collision=active, compensated=compensated,
-                            thresholds=prepared.thresholds[row],
-                            contact=self.settled.contact() if active else None,
-                            onset=active and not was_active, settled=settled)
+        return self._conclude(stamp, wrench, compensated, prepared.thresholds[row], excess,
+                              calm, ahead)
 
     def _stamp_fault(self, stamp: float) -> Optional[str]:
         """

@@ -113,6 +113,14 @@ def _stamp_of(prediction: Prediction) -> float:
     return prediction.stamp
 
 
+_BEFORE_BUFFER = 'wrench is older than the buffered joint states'
+
+
+def _too_old(age: float) -> str:
+    """Say that the joint states are ``age`` s older than the wrench."""
+    return f'joint states are {age * 1e3:.1f} ms older than the wrench'
+
+
 def _bound_parts(state: KinematicState) -> Tuple[np.ndarray, Optional[np.ndarray]]:
     """
     Split a state's q̈ bound u (rad/s², per joint) into its motion part and its noise's 1σ.
@@ -383,12 +391,12 @@ class LoadPredictor:
         joints = self._joints
         age = stamp - joints.latest_stamp
         if age > joints.config.timeout:
-            return None, f'joint states are {age * 1e3:.1f} ms older than the wrench'
+            return None, _too_old(age)
         newest = immediate[-1]
         if stamp > newest.stamp:
             return self._held_load(newest, stamp - newest.stamp)
         if stamp < immediate[0].stamp:
-            return None, 'wrench is older than the buffered joint states'
+            return None, _BEFORE_BUFFER
         # A wrench that lags (a slow driver, a backlog) is interpolated between the two
         # predictions around it.
         k = len(immediate) - 1
@@ -432,8 +440,7 @@ class LoadPredictor:
         older = (stamps < immediate[0].stamp) & ~(stale | held)
         reasons = [None] * count
         for k in np.flatnonzero(stale | older).tolist():
-            reasons[k] = (f'joint states are {ages[k] * 1e3:.1f} ms older than the wrench'
-                          if stale[k] else 'wrench is older than the buffered joint states')
+            reasons[k] = _too_old(ages[k]) if stale[k] else _BEFORE_BUFFER
         if held.any():
             load[held], widening[held] = self._held_many(newest, stamps[held] - newest.stamp)
         between = ~(stale | held | older)

@@ -404,3 +404,45 @@ def test_frame_ids_default_to_empty_and_an_empty_batch_gives_nothing():
         answers += _apply(batched, event)
         theirs += _apply(expected, event)
     _assert_same(answers, theirs)
+
+
+def test_could_reset_foresees_a_time_loop_and_nothing_else():
+    # The node batches only runs that cannot reset the pipeline: the forecast must hold
+    # every sample that resets it (a sample stamped a timeout before the last judged),
+    # and the ordinary stream none.
+    loop_at, looped = 0.3, 12
+    events = _time_loop(_stream('paper', 0.5, pushes=()), loop_at, looped)
+    pipeline = Pipeline(_dynamics('paper'), _config('paper'))
+    timeout = pipeline.config.joint_state.timeout
+    foreseen, resets = [], []
+    for event in events:
+        if event[0] != 'wrench':
+            _apply(pipeline, event)
+            continue
+        stamp, last = event[1], pipeline._last_stamp
+        if pipeline.could_reset([stamp]):
+            foreseen.append(stamp)
+        # Samples judged on the way count: a later one moves the bound.
+        assert pipeline.could_reset([last + 1e-3, stamp]) == (stamp < last + 1e-3 - timeout)
+        pipeline.process(stamp, event[2], event[3])
+        if pipeline._last_stamp < last - timeout:
+            resets.append(stamp)
+    assert len(resets) == 1 and resets[0] in foreseen
+    # Only looped samples (stamped before the loop, judged after it), at least the ten
+    # strays before the reset.
+    assert all(stamp < loop_at for stamp in foreseen) and 10 <= len(foreseen) <= looped
+    # At the edge: just inside the timeout nothing can reset, just beyond it ten do.
+    last = pipeline._last_stamp
+    wrench = next(event[2] for event in reversed(events) if event[0] == 'wrench')
+    inside = [last - timeout + 1e-4 + k * 1e-6 for k in range(12)]
+    beyond = [last - timeout - 1e-3 + k * 1e-5 for k in range(10)]
+    assert not pipeline.could_reset(inside) and pipeline.could_reset(beyond)
+    # A run's own judged samples move the bound: alone, the second could not reset.
+    later = [last + 0.1, last + 0.1 - timeout - 1e-3]
+    assert pipeline.could_reset(later) and not pipeline.could_reset(later[1:])
+    for stamp in inside:
+        pipeline.process(stamp, wrench, FRAME)
+    assert pipeline._last_stamp == last, 'a sample inside the timeout moved the clock'
+    for stamp in beyond:
+        pipeline.process(stamp, wrench, FRAME)
+    assert pipeline._last_stamp < last - timeout, 'ten samples beyond it did not reset'

@@ -135,9 +135,6 @@ class CollisionDetectorNode(Node):
         # Wrench samples taken and parsed but not yet judged (see _drain): (stamp s, sec,
         # nanosec, frame_id, (6,) reading) each.
         self._run: list = []
-        # s; at or after the stamp of the last sample the pipeline judged (that of the last
-        # result with a compensated wrench, or of a later sample): see _batchable.
-        self._judged_bound = -math.inf
         self._joint_states_until = -math.inf  # s, the stamp of the last joint state handled
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -222,7 +219,7 @@ class CollisionDetectorNode(Node):
         try:
             # Joint states that arrived meanwhile come first: the wrench is judged with them.
             self._joint_states_for(msg)
-            self._guarded_wrench(msg)
+            self._guarded(self._handle_wrench, msg)
             self._serve()
         finally:
             self._flush()
@@ -287,7 +284,7 @@ class CollisionDetectorNode(Node):
         queues were emptied.
         """
         budget, lag, run = self._budget, self._lag, self._run
-        wrench_sub, now = self._wrench_sub, time.time
+        wrench_sub = self._wrench_sub
         taken = 0
         while budget.left():
             message = take_with_arrival(wrench_sub)
@@ -307,9 +304,7 @@ class CollisionDetectorNode(Node):
                 held = self._held_joint_state
                 if held is None or held[0] <= until:  # some joint state may be needed
                     self._drain_joint_states(until)
-                waited = lag.sample(arrival, now(), stamp)
-                if waited > lag.late_after:
-                    self._late(waited)
+                waited = self._waited(arrival, stamp)
                 if waited > lag.stale_limit:
                     self._judge_run()
                     self._stale_wrench(stamp, frame_id, waited)
@@ -325,14 +320,11 @@ class CollisionDetectorNode(Node):
 
     def _malformed_in_queue(self, data: bytes, arrival: float):
         """Handle a queued wrench message that cannot be parsed (its header may be sound)."""
-        stamp = self._joint_states_for(data)
-        waited = self._lag.sample(arrival, time.time(), stamp)
-        if waited > self._lag.late_after:
-            self._late(waited)
+        waited = self._waited(arrival, self._joint_states_for(data))
         if waited > self._lag.stale_limit:
             self._stale_wrench(None, '', waited)
         else:
-            self._guarded_wrench(data)
+            self._guarded(self._handle_wrench, data)
 
     def _drain_joint_states(self, until: float = math.inf):
         """
@@ -381,37 +373,19 @@ class CollisionDetectorNode(Node):
         Two or more are judged in one :meth:`~.Pipeline.process_batch` call, which gives
         exactly the results of :meth:`~.Pipeline.process` on each in turn, when the node is
         behind (:data:`BEHIND`) and none of them could reset the pipeline
-        (:meth:`_batchable`).
+        (:meth:`~.Pipeline.could_reset`: a reset sets the collision state without a
+        judgement, which the results of a batch would not show, see :meth:`_judge_batch`).
         """
         run = self._run
         if not run:
             return
         if (len(run) > 1 and self._joint_states_until - run[-1][0] > BEHIND
-                and self._batchable(run)):
+                and not self.pipeline.could_reset([sample[0] for sample in run])):
             self._judge_batch(run)
         else:
             for sample in run:
-                self._guarded_sample(*sample)
+                self._guarded(self._judge, *sample)
         run.clear()
-
-    def _batchable(self, run) -> bool:
-        """
-        Whether no sample of ``run`` can make the pipeline reset (time jumping back).
-
-        A reset sets the collision state without a judgement, which the results of a batch
-        would not show (see :meth:`_judge_batch`); it takes a sample stamped more than the
-        joint states' timeout before the last one judged, of which
-        :attr:`_judged_bound` is an upper bound.
-        """
-        timeout = self._config.joint_state.timeout
-        bound = self._judged_bound
-        for sample in run:
-            stamp = sample[0]
-            if stamp < bound - timeout:
-                return False
-            if stamp > bound:
-                bound = stamp
-        return True
 
     def _judge_batch(self, run):
         """
@@ -420,7 +394,7 @@ class CollisionDetectorNode(Node):
         The collision state after each sample follows from its result: a collision starts
         at an onset, a judged sample (one with a compensated wrench) carries it in its
         flag, and a sample that could not be judged leaves it as it was (no reset can
-        come in a batch: :meth:`_batchable`). A changed flag is published as soon as the
+        come in a batch: :meth:`_judge_run`). A changed flag is published as soon as the
         batch's results are known: that is "before the next sample is judged", the later
         samples of the batch having been judged in the same call. Should the call raise,
         the error is counted and the run judged again one sample at a time (an error that
@@ -436,18 +410,14 @@ class CollisionDetectorNode(Node):
         except Exception as error:  # the boundary: nothing unexpected ends the node
             self._caught('wrench batch', error)
             for sample in run:
-                self._guarded_sample(*sample)
+                self._guarded(self._judge, *sample)
             return
         for (_, sec, nanosec, frame_id, _), result in zip(run, results):
             if result.onset:
                 active = True
             elif result.compensated is not None:
                 active = result.collision
-            self._published = False
-            try:
-                self._answer(result, sec, nanosec, frame_id, active)
-            except Exception as error:  # the boundary: nothing unexpected ends the node
-                self._wrench_failed(error)
+            self._guarded(self._answer, result, sec, nanosec, frame_id, active)
 
     # -- the error boundary -------------------------------------------------------------
 
@@ -460,24 +430,20 @@ class CollisionDetectorNode(Node):
             # until fresh joint states rebuild it (the collision state is kept).
             self.pipeline.distrust_joint_states()
 
-    def _guarded_wrench(self, data: bytes):
+    def _guarded(self, answer, *args):
+        """
+        Call ``answer(*args)``, which judges or answers one wrench sample, at the boundary.
+
+        Should it raise, the error is counted and the sample, if its flag was not queued
+        yet, is flagged unsafe (unknown).
+        """
         self._published = False
         try:
-            self._handle_wrench(data)
+            answer(*args)
         except Exception as error:  # the boundary: nothing unexpected ends the node
-            self._wrench_failed(error)
-
-    def _guarded_sample(self, stamp: float, sec: int, nanosec: int, frame_id: str, wrench):
-        self._published = False
-        try:
-            self._judge(stamp, sec, nanosec, frame_id, wrench)
-        except Exception as error:  # the boundary: nothing unexpected ends the node
-            self._wrench_failed(error)
-
-    def _wrench_failed(self, error: Exception):
-        self._caught('wrench sample', error)
-        if not self._published:
-            self._queue_flag(cdr.BOOL_TRUE)  # unknown: unsafe
+            self._caught('wrench sample', error)
+            if not self._published:
+                self._queue_flag(cdr.BOOL_TRUE)  # unknown: unsafe
 
     def _guarded_diagnostics(self):
         try:
@@ -527,10 +493,6 @@ class CollisionDetectorNode(Node):
         wrenches, the collision's edges, the contact point, a tare's outcome, diagnostics.
         """
         stamp = result.stamp
-        if result.compensated is not None:
-            self._judged_bound = stamp
-        elif stamp > self._judged_bound:
-            self._judged_bound = stamp
         frame = self._config.sensor_frame_id or frame_id
         self._queue_flag(cdr.BOOL_TRUE if result.collision else cdr.BOOL_FALSE)
         self._published = True
@@ -559,12 +521,20 @@ class CollisionDetectorNode(Node):
         self._diagnostics.wrench(stamp, frame_id, f'stale: waited {waited * 1e3:.0f} ms, '
                                                   'flagged unsafe unjudged')
 
-    def _late(self, lag: float):
-        """Log (throttled) that a sample waited ``lag`` s for its judgement."""
-        stale = lag > self._lag.stale_limit
-        self._warn('lag', f'falling behind the input: a wrench sample waited '
-                          f'{lag * 1e3:.0f} ms for its judgement'
-                   + (' (stale: flagged unsafe unjudged)' if stale else ''))
+    def _waited(self, arrival: float, stamp: float) -> float:
+        """
+        Return how long (s) a sample stamped ``stamp`` that arrived at ``arrival`` waited.
+
+        A late one is logged (throttled).
+        """
+        lag = self._lag
+        waited = lag.sample(arrival, time.time(), stamp)
+        if waited > lag.late_after:
+            stale = waited > lag.stale_limit
+            self._warn('lag', f'falling behind the input: a wrench sample waited '
+                              f'{waited * 1e3:.0f} ms for its judgement'
+                       + (' (stale: flagged unsafe unjudged)' if stale else ''))
+        return waited
 
     def _handle_malformed_wrench(self, error: ValueError):
         """
