@@ -89,15 +89,24 @@ def push_schedule(dynamics, cycle, start: float, end: float):
     return tuple(pushes)
 
 
-def _streams(rate: float, warm: float, gap: float, measure: float, pushes: bool = False):
-    """Return the merged schedule (offsets ns, kinds, indices), the messages and pushes."""
+def cell_streams(rate: float, warm: float, gap: float, measure: float, pushes: bool = False):
+    """
+    Return the driver's streams before they become messages (ROS-free).
+
+    Returns
+    -------
+    (Samples, numpy.ndarray, numpy.ndarray, tuple, tuple)
+        The cell's samples over the whole run, the offsets (ns, int) of every event in
+        publication order, its kind (0 joint state, 1 wrench) and index (into the joint
+        states, or into the kept wrenches: those outside the gap), the kept wrenches'
+        mask over the samples' wrenches, the pushes, and the joint names.
+
+    """
     from collision_detector.model.description import description_from_params
     from collision_detector.model.dynamics import RobotDynamics
     from collision_detector.model.validation import load_params_file
     from collision_detector.sim.cell import CellConfig, SimulatedCell
     from collision_detector.sim.trajectory import MotionCycle
-    from geometry_msgs.msg import WrenchStamped
-    from sensor_msgs.msg import JointState
 
     root = Path(__file__).resolve().parent.parent
     description = description_from_params(load_params_file(root / 'config' /
@@ -109,6 +118,22 @@ def _streams(rate: float, warm: float, gap: float, measure: float, pushes: bool 
                          CellConfig(wrench_rate=rate, joint_state_rate=JOINT_STATE_RATE))
     s = cell.samples(0.0, warm + gap + measure)
     keep = (s.wrench_stamps < warm) | (s.wrench_stamps >= warm + gap)
+    wrench_t = s.wrench_stamps[keep]
+    offsets = np.concatenate((s.joint_stamps, wrench_t))
+    kinds = np.concatenate((np.zeros(s.joint_stamps.size, int), np.ones(wrench_t.size, int)))
+    index = np.concatenate((np.arange(s.joint_stamps.size), np.arange(wrench_t.size)))
+    order = np.argsort(offsets, kind='stable')
+    return (s, (offsets[order] * 1e9).astype(np.int64), kinds[order], index[order], keep,
+            schedule, tuple(description.joint_names))
+
+
+def _streams(rate: float, warm: float, gap: float, measure: float, pushes: bool = False):
+    """Return the merged schedule (offsets ns, kinds, indices), the messages and pushes."""
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+
+    s, offsets, kinds, index, keep, schedule, names = cell_streams(rate, warm, gap, measure,
+                                                                   pushes)
     wrench_t, wrenches = s.wrench_stamps[keep], s.wrenches[keep]
     wrench_msgs = []
     for w in wrenches.tolist():
@@ -117,15 +142,10 @@ def _streams(rate: float, warm: float, gap: float, measure: float, pushes: bool 
         force, torque = msg.wrench.force, msg.wrench.torque
         force.x, force.y, force.z, torque.x, torque.y, torque.z = w
         wrench_msgs.append(msg)
-    names = list(description.joint_names)
-    joint_msgs = [JointState(name=names, position=q, velocity=dq) for q, dq in zip(
+    joint_msgs = [JointState(name=list(names), position=q, velocity=dq) for q, dq in zip(
         s.joint_positions.tolist(), s.joint_velocities.tolist())]
-    offsets = np.concatenate((s.joint_stamps, wrench_t))
-    kinds = np.concatenate((np.zeros(s.joint_stamps.size, int), np.ones(wrench_t.size, int)))
-    index = np.concatenate((np.arange(s.joint_stamps.size), np.arange(wrench_t.size)))
-    order = np.argsort(offsets, kind='stable')
-    return ((offsets[order] * 1e9).astype(np.int64).tolist(), kinds[order].tolist(),
-            index[order].tolist(), joint_msgs, wrench_msgs, wrench_t >= warm + gap, schedule)
+    return (offsets.tolist(), kinds.tolist(), index.tolist(), joint_msgs, wrench_msgs,
+            wrench_t >= warm + gap, schedule)
 
 
 def publish(args) -> int:
