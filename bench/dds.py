@@ -34,7 +34,7 @@ from typing import Optional
 
 import numpy as np
 
-from . import common
+from . import common, onset_floor
 
 FULL = {'warm': 2.0, 'gap': 0.5, 'measure': 10.0, 'push_measure': {1000: 30.0},
         'rates': (1000, 5000, 7000), 'relay': True, 'profile': 1000}
@@ -554,6 +554,11 @@ def run(out, figures, facts: dict, quick: bool = False, baseline: Optional[dict]
     _latency_fig(results, facts, figures / 'dds_latency.png', settings)
     headline = _headline(results)
     floors = onset_floors(plan) if any(r['pushes'] for r in results) else {}
+    if floors:
+        bounded = onset_floor.bounded_floors(plan, magnitudes=tuple(floors))
+        for magnitude, entry in floors.items():
+            entry['bounded'] = bounded[magnitude]['two']
+            entry['bounded_rule'] = bounded[magnitude]['rule']
     headline['onset_floors'] = {f'{m:g}N': {key: {'median': common.percentile(v * 1e3, 50),
                                                   'max': common.finite_max(v * 1e3)}
                                             for key, v in entry.items()}
@@ -707,33 +712,50 @@ def _floors_md(results, headline) -> str:
               '(δ_f = 0.4923 N, δ_m = 0.05 N·m per axis). "threshold": the second sample of '
               'the first run beyond them (never fewer than two samples); "rule": the first '
               "sample the detector's own sequential test flags (noise margin: both samples "
-              'half a threshold beyond it at 1 kHz). "+ transport" adds the contract relay\'s '
+              'half a threshold beyond it at 1 kHz). "q̈-bounded": the second sample of the '
+              'first run of the same pushes outside the wrenches that a contact-free motion '
+              "within the q̈ estimate's guaranteed error can give (`bench/onset_floor.py`: "
+              "B e + s with |e_j| the causal fit's J ∫|K|, J × the newest joint state's age "
+              'and a part of its noise, |s| within the nominal thresholds), which a sound '
+              'immediate check must let pass. "+ transport" adds the contract relay\'s '
               'median latency (driver → relay → receiver, both DDS hops): '
-              f'{common.fmt(transport, 2)} ms. A goal below the floor plus transport is out '
-              'of reach by physics, whatever the node costs.\n')
+              f'{common.fmt(transport, 2)} ms. A goal below the threshold floor plus '
+              'transport is out of reach by physics, whatever the node costs; below the '
+              'q̈-bounded one, for any check that stays sound under the jerk bound.\n')
     goals = {'20N': (('median', 2.5), ('max', 3.5)), '1N': (('max', 15.0),)}
     rows = []
     for name, entry in floors.items():
         threshold, rule = entry['threshold'], entry['rule']
+        bounded = entry.get('bounded', {'median': np.nan, 'max': np.nan})
         verdicts = []
         for key, limit in goals.get(name, ()):
             floor = threshold[key] + transport
+            sound = bounded[key] + transport
             label = 'median' if key == 'median' else 'p99/max'
-            verdict = 'out of reach' if floor > limit else 'reachable'
-            verdicts.append(f'{label} ≤ {limit:g}: {verdict} (floor {common.fmt(floor, 1)})')
+            if floor > limit:
+                verdict = f'out of reach by physics (floor {common.fmt(floor, 1)})'
+            elif sound > limit:
+                verdict = f'out of reach by the q̈ bound (floor {common.fmt(sound, 1)})'
+            else:
+                verdict = f'reachable (floor {common.fmt(max(floor, sound), 1)})'
+            verdicts.append(f'{label} ≤ {limit:g}: {verdict}')
         measured = headline.get('node', {}).get(f'onset_{name}', {})
         rows.append([name.replace('N', ' N'),
                      f"{common.fmt(threshold['median'], 2)} / {common.fmt(threshold['max'], 2)}",
                      f"{common.fmt(rule['median'], 2)} / {common.fmt(rule['max'], 2)}",
                      f"{common.fmt(threshold['median'] + transport, 2)} / "
                      f"{common.fmt(threshold['max'] + transport, 2)}",
+                     f"{common.fmt(bounded['median'], 2)} / {common.fmt(bounded['max'], 2)}",
+                     f"{common.fmt(bounded['median'] + transport, 2)} / "
+                     f"{common.fmt(bounded['max'] + transport, 2)}",
                      f"{common.fmt(measured.get('median', np.nan), 1)} / "
                      f"{common.fmt(measured.get('p99', np.nan), 1)} / "
                      f"{common.fmt(measured.get('max', np.nan), 1)}",
                      '; '.join(verdicts) or '–'])
     md.append(common.md_table(
         ['push', 'threshold floor median / max (ms)', 'rule floor median / max (ms)',
-         'threshold floor + transport (ms)', 'node measured median / p99 / max (ms)',
+         'threshold floor + transport (ms)', 'q̈-bounded floor median / max (ms)',
+         'q̈-bounded floor + transport (ms)', 'node measured median / p99 / max (ms)',
          'goal'], rows))
     return '\n'.join(md)
 
