@@ -24,10 +24,11 @@ Processes of the DDS benchmark (``bench/dds.py``): the cell's driver, a receiver
 ``python -m bench.dds_publisher contract``
     The floor of any node meeting the public contract, without its computation: node
     ``contract_relay`` takes ``wrench`` and ``joint_states`` as the detector does (raw,
-    the detector's QoS, queued samples taken in a loop per wake-up, the detector's
-    executor and spin loop) and publishes, per wrench, one ``~/collision`` Bool (false) and
-    one ``~/compensated_wrench`` (the reading itself, same stamp and frame), parsed and
-    serialized with ``collision_detector.ros.cdr`` and the detector's QoS.
+    the detector's QoS, executor, spin loop and wake-ups: ``ros.overload.serve``, the
+    outputs in the detector's bursts) and publishes, per wrench, one
+    ``~/collision`` Bool (false) and one ``~/compensated_wrench`` (the reading itself, same
+    stamp and frame), parsed and serialized with ``collision_detector.ros.cdr`` and the
+    detector's QoS.
 """
 
 import argparse
@@ -39,6 +40,7 @@ import struct
 import sys
 import threading
 import time
+from typing import Optional
 
 import numpy as np
 
@@ -301,9 +303,10 @@ def relay(args) -> int:
 def contract(args) -> int:
     """Spin the contract relay until SIGINT or SIGTERM (see the module's docstring)."""
     from collision_detector.ros import cdr
-    from collision_detector.ros.node import spin
+    from collision_detector.ros.node import FLUSH_EVERY, spin
+    from collision_detector.ros.overload import Budget, Lag, serve
     from collision_detector.ros.qos import COLLISION_QOS, EVENT_QOS, SENSOR_QOS
-    from collision_detector.ros.rclpy_private import take, take_with_arrival
+    from collision_detector.ros.rclpy_private import InputWait, take, take_with_arrival
     from geometry_msgs.msg import WrenchStamped
     import rclpy
     from sensor_msgs.msg import JointState
@@ -314,29 +317,54 @@ def contract(args) -> int:
     compensated = node.create_publisher(WrenchStamped, '~/compensated_wrench', EVENT_QOS)
     collision = node.create_publisher(Bool, '~/collision', COLLISION_QOS)
     parse, serialize = cdr.parse_wrench_stamped, cdr.serialize_wrench_stamped
+    budget, lag = Budget(), Lag(queue_depth=SENSOR_QOS.depth)
+    flags, readings = [], []
 
-    def relay_wrench(data: bytes):
+    def flush():
+        # As the detector's: each topic's messages in a row.
+        for queued, publisher in ((flags, collision), (readings, compensated)):
+            for data in queued:
+                publisher.publish(data)
+            queued.clear()
+
+    def drain() -> bool:
+        # As the detector's, without the judgement: the joint states queued taken (their
+        # stamps parsed), each wrench parsed and timed, one flag and one wrench out per
+        # wrench in bursts.
+        taken = 0
+        while budget.left():
+            while take(joints) is not None:
+                pass
+            message = take_with_arrival(wrenches)
+            if message is None:
+                return True
+            relay_wrench(*message)
+            taken += 1
+            if taken % FLUSH_EVERY == 0:
+                flush()
+        return False
+
+    def relay_wrench(data: bytes, arrival: float):
         sec, nanosec, frame_id, wrench = parse(data)
-        collision.publish(cdr.BOOL_FALSE)
-        compensated.publish(serialize(sec, nanosec, frame_id, wrench))
+        lag.sample(arrival, time.time(), sec + nanosec * 1e-9)
+        flags.append(cdr.BOOL_FALSE)
+        readings.append(serialize(sec, nanosec, frame_id, wrench))
 
-    def drain():
-        while take(joints) is not None:
-            pass
-        while True:
-            taken = take_with_arrival(wrenches)
-            if taken is None:
-                return
-            relay_wrench(taken[0])
+    def on_input(wrench: Optional[bytes]):
+        # The executor took the message that woke it: a wrench is relayed first.
+        budget.start()
+        try:
+            if wrench is not None:
+                relay_wrench(wrench, time.time())
+            serve(drain, flush, budget, waiting, lag)
+        finally:
+            flush()
 
-    def on_wrench(data: bytes):
-        relay_wrench(data)
-        drain()
-
-    wrenches = node.create_subscription(WrenchStamped, 'wrench', on_wrench, SENSOR_QOS,
+    wrenches = node.create_subscription(WrenchStamped, 'wrench', on_input, SENSOR_QOS,
                                         raw=True)
-    joints = node.create_subscription(JointState, 'joint_states', lambda _: drain(),
+    joints = node.create_subscription(JointState, 'joint_states', lambda _: on_input(None),
                                       SENSOR_QOS, raw=True)
+    waiting = InputWait(node, (wrenches,))
     try:
         spin(node, stop.is_set)  # as the detector's main spins
     finally:

@@ -26,7 +26,8 @@ import subprocess
 import sys
 import time
 
-from collision_detector.ros.overload import Lag
+from collision_detector.ros import overload
+from collision_detector.ros.overload import Budget, COALESCE, Lag, LINGER, serve
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
@@ -575,6 +576,92 @@ def test_at_1_khz_and_without_a_queue_depth_stale_means_half_a_second():
         assert lag.stale_limit == pytest.approx(0.5)
         _feed(lag, rate, 10, 20.0, 0.3)
         assert (lag.late, lag.stale) == (10, 0)
+
+
+class _Clock:
+    """A monotonic clock and a sleep that advances it: a wake-up's timeline, exactly."""
+
+    def __init__(self):
+        self.now = 100.0
+        self.slept = []
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float):
+        assert seconds >= 0.0
+        self.slept.append(seconds)
+        self.now += seconds
+
+
+def _wake_up(monkeypatch, period: float, arrivals, budget: float = 0.01, work: float = 5e-5):
+    """
+    Run one :func:`serve` on a fake clock.
+
+    Returns the drains' times (s from the start), the waits' timeouts (s), the sleeps (s)
+    and the wake-up's end (s from the start).
+
+    A wrench arrives at each time in ``arrivals`` (s from the start); each drain takes
+    ``work`` s. ``period`` (s) is the input period the node measured (0: not yet).
+    """
+    clock = _Clock()
+    monkeypatch.setattr(overload, 'time', clock)
+    start = clock.now
+    pending = sorted(start + a for a in arrivals)
+    drains, timeouts = [], []
+
+    def drain() -> bool:
+        drains.append(clock.now - start)
+        while pending and pending[0] <= clock.now:
+            pending.pop(0)
+        clock.now += work
+        return True
+
+    class Waiting:
+        def wait(self, timeout: float) -> bool:
+            timeouts.append(timeout)
+            if pending and pending[0] <= clock.now + timeout:
+                clock.now = max(clock.now, pending[0])
+                return True
+            clock.now += timeout
+            return False
+
+    lag = Lag(queue_depth=1000)
+    lag.period = period
+    wake_up = Budget(budget, clock=clock.monotonic)
+    wake_up.start()
+    serve(drain, lambda: None, wake_up, Waiting(), lag)
+    return drains, timeouts, clock.slept, clock.now - start
+
+
+def test_a_fast_stream_is_taken_at_most_once_per_coalesce_a_slow_one_as_it_comes(monkeypatch):
+    # 5 kHz: a wrench every 200 µs. The drains come no closer than COALESCE apart (a few
+    # samples each), every sample is still taken within the wake-up, none later than
+    # COALESCE after it arrived.
+    arrivals = [k * 2e-4 for k in range(40)]
+    drains, timeouts, slept, _ = _wake_up(monkeypatch, 2e-4, arrivals)
+    gaps = np.diff(drains)
+    assert gaps.min() >= COALESCE - 1e-12 and len(drains) <= 0.01 / COALESCE + 1
+    assert max(timeouts) <= LINGER and slept
+    taken = np.take(drains, np.searchsorted(drains, arrivals))  # the drain taking each
+    assert (taken - np.array(arrivals)).max() <= COALESCE + 5e-5 + 1e-12
+    # 1 kHz, and a stream whose period is not known yet: every wrench wakes a drain of
+    # its own at once, and the wake-up never sleeps.
+    for period in (1e-3, 0.0):
+        arrivals = [k * 1e-3 for k in range(1, 9)]
+        drains, _, slept, _ = _wake_up(monkeypatch, period, arrivals)
+        assert not slept and drains[1:] == pytest.approx(arrivals)
+
+
+def test_a_wake_up_ends_with_its_budget_or_when_no_wrench_comes(monkeypatch):
+    # A steady 5 kHz stream: the wake-up ends on its budget (the executor then serves
+    # timers and services), its sleeps never past it.
+    drains, timeouts, slept, end = _wake_up(monkeypatch, 2e-4,
+                                            [k * 2e-4 for k in range(500)], budget=0.0042)
+    assert drains[-1] < 0.0042 and end <= 0.0042 + 5e-5 + 1e-12 and min(timeouts) > 0.0
+    # The stream stops: the wake-up waits LINGER for a wrench, then returns.
+    drains, timeouts, _, _ = _wake_up(monkeypatch, 1e-3, [0.001], budget=0.05)
+    assert len(drains) == 2 and timeouts[-1] == pytest.approx(LINGER)
 
 
 def _stale(loads):

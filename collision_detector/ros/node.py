@@ -52,7 +52,7 @@ from . import parameters
 from .diagnostics import Diagnostics, Load, payload_text
 from .guard import ErrorGuard
 from .marker import ContactMarker
-from .overload import Budget, Lag
+from .overload import Budget, Lag, serve
 from .qos import COLLISION_OVERRIDES, COLLISION_QOS, EVENT_QOS, SENSOR_QOS
 from .rclpy_private import InputWait, take, take_with_arrival
 from .robot_description import wait_for_robot_description
@@ -78,10 +78,6 @@ FLUSH_EVERY = 10
 # own, its flag waiting for no other sample's judgement; one behind catches up at a lower
 # cost per sample. Twice the settled look-ahead, the lag the node calls late.
 BEHIND = 0.05
-# s; the longest a wake-up waits for input itself once the queues are empty (within its
-# budget): the executor's own wake-up, 200-400 µs, is then paid about once per this time
-# under a steady stream instead of once per message.
-LINGER = 0.01
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
 
@@ -153,7 +149,7 @@ class CollisionDetectorNode(Node):
                                                     SENSOR_QOS, raw=True)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_state, SENSOR_QOS, raw=True)
-        self._input = InputWait(self, (self._wrench_sub, self._joint_sub))
+        self._input = InputWait(self, (self._wrench_sub,))
         self._tare = TareService(self, self.pipeline, lambda: self._settings.tare_timeout)
         self.create_timer(self._settings.diagnostics_period, self._guarded_diagnostics)
 
@@ -255,20 +251,8 @@ class CollisionDetectorNode(Node):
                 queued.clear()
 
     def _serve(self):
-        """
-        Handle the input queued and the input that comes, until the wake-up's budget ends.
-
-        Once the queues are empty the node waits for the next message itself
-        (:class:`~.rclpy_private.InputWait`) instead of returning to the executor, whose
-        wake-up costs several times the judgement of a sample: under a steady stream the
-        executor then turns about once per :data:`LINGER`, serving the timers and services
-        that are ready, instead of once per message.
-        """
-        while self._drain():
-            self._flush()
-            left = min(self._budget.remaining(), LINGER)
-            if left <= 0.0 or not self._input.wait(left):
-                return
+        """Handle the input queued and the input that comes, until the wake-up's budget ends."""
+        serve(self._drain, self._flush, self._budget, self._input, self._lag)
 
     def _drain(self) -> bool:
         """

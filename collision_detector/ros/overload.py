@@ -7,6 +7,7 @@ the input outpaces the node: the timers, the parameter services and ``~/tare`` w
 never be served. :class:`Budget` bounds a wake-up in time (the work, and the waits for
 more input the node makes itself once the queues are empty); what is still queued is taken
 at the next wake-up, after the executor has served everything else that is ready.
+:func:`serve` is a wake-up: the queued input handled, then the next wrench waited for.
 
 :class:`Lag` measures how far behind the node is: from a message's arrival (the time the
 middleware received it, on the system clock) to its judgement. That is the node's own
@@ -19,6 +20,17 @@ samples (whose verdict would come too late to stop anything).
 import math
 import time
 from typing import Callable, Optional
+
+# s; the longest a wake-up waits for input itself once the queues are empty (within its
+# budget): the executor's own wake-up, 200-400 µs, is then paid about once per this time
+# under a steady stream instead of once per message.
+LINGER = 0.01
+# s; the shortest time between two wake-ups for a stream faster than one sample per this
+# (a 5 kHz sensor): its samples are then taken a few at a time, each at most this much
+# later than one by one, and what a wake-up costs of its own (the thread's switch, the wait
+# set, and a lone publication of each output, about three times a publication in a burst)
+# is paid once per few samples. A slower stream (1 kHz) is taken one sample per wake-up.
+COALESCE = 0.0005
 
 
 class Budget:
@@ -148,3 +160,46 @@ class Lag:
         """Return the largest lag since the last call (s) and start over."""
         worst, self.worst = self.worst, 0.0
         return worst
+
+
+def serve(drain: Callable[[], bool], flush: Callable[[], None], budget: Budget, waiting,
+          lag: Lag):
+    """
+    One wake-up: handle the input queued and the input that comes, until ``budget`` ends.
+
+    Once the queues are empty the wake-up waits for the next wrench itself (``waiting``,
+    an :class:`~.rclpy_private.InputWait` on the wrench subscription) instead of returning
+    to the executor, whose wake-up costs several times the judgement of a sample: under a
+    steady stream the executor then turns about once per :data:`LINGER`, serving the
+    timers and services that are ready, instead of once per message. Joint states do not
+    end that wait: a joint state serves the wrench samples after it, and each wrench's
+    wake-up handles the joint states queued before it first; with no wrench coming, a
+    joint state is handled at the executor's next turn, within :data:`LINGER`. That spares
+    a wake-up per joint state. A stream faster than one sample per :data:`COALESCE` (its
+    period from ``lag``) is waited for at most once per :data:`COALESCE`.
+
+    Parameters
+    ----------
+    drain : callable
+        Handles the messages queued within the budget; returns whether it emptied the
+        queues.
+    flush : callable
+        Publishes the outputs queued.
+    budget : Budget
+        The wake-up's, started.
+    waiting : InputWait
+        ``wait(timeout s) -> bool``: whether a wrench is queued within the timeout.
+    lag : Lag
+        Its :attr:`Lag.period` is the wrench stream's.
+
+    """
+    woke = time.monotonic()
+    while drain():
+        flush()
+        left = min(budget.remaining(), LINGER)
+        if 0.0 < lag.period < COALESCE and left > 0.0:
+            time.sleep(max(min(woke + COALESCE - time.monotonic(), left), 0.0))
+            left = min(budget.remaining(), LINGER)
+        if left <= 0.0 or not waiting.wait(left):
+            return
+        woke = time.monotonic()
