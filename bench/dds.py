@@ -9,7 +9,8 @@ Each case runs three processes (``bench/dds_publisher.py``), all with
   of today's code; or the minimal relay (WrenchStamped in, the same out, ``rclpy.spin``);
   or the contract relay (what any node meeting the contract must do, without computation:
   both inputs taken as the detector takes them, one Bool and one WrenchStamped out per
-  wrench, serialized as the detector does);
+  wrench, serialized as the detector does, waiting as the detector waits); or, at 1 kHz,
+  the detector with its core stubbed (its own cost without the judgement);
 - the cell's driver: ``wrench`` at the case's rate and ``joint_states`` at 500 Hz, computed
   first, then published on the wall clock with the wall clock as header stamps; in the
   "pushes" cases with pushes of 20, 5 and 1 N in turn during the measurement;
@@ -46,7 +47,8 @@ NODE_TOPICS = ('/collision_detector/compensated_wrench', '/collision_detector/co
 RELAY_TOPIC = '/relay/out'
 CONTRACT_TOPICS = ('/contract_relay/compensated_wrench', '/contract_relay/collision')
 LABELS = {'node': 'node (this tree)', 'baseline': "node (today's code)",
-          'relay': 'minimal rclpy relay', 'contract': 'contract relay'}
+          'relay': 'minimal rclpy relay', 'contract': 'contract relay',
+          'framework': 'node, core stubbed'}
 STOP_TIMEOUT = 5.0
 ONSET_WINDOW = 0.1e9  # ns after a push's release within which its flag still counts
 MAGNITUDES = (20.0, 5.0, 1.0)
@@ -153,6 +155,10 @@ def _case(kind: str, rate: int, pushes: bool, plan: dict, domain: int, work: Pat
     elif kind == 'contract':
         command = [py, '-m', 'bench.dds_publisher', 'contract']
         stamped, count = CONTRACT_TOPICS
+    elif kind == 'framework':
+        command = [py, '-m', 'bench.dds_publisher', 'framework', '--params',
+                   str(root / 'config' / 'paper_robot.yaml')]
+        stamped, count = NODE_TOPICS
     else:
         command = _node_command(root, profile)
         stamped, count = NODE_TOPICS
@@ -541,6 +547,8 @@ def run(out, figures, facts: dict, quick: bool = False, baseline: Optional[dict]
             if plan['relay']:
                 results.append(case('relay', rate))
                 results.append(case('contract', rate))
+                if rate == 1000:
+                    results.append(case('framework', rate))
         if plan['profile']:
             path = work / 'node.prof'
             profile_result = case('node', plan['profile'], profile=path)
@@ -672,7 +680,7 @@ def _goals_table(headline, baseline) -> str:
         md += (f' The contract relay, what any node meeting the contract must do without '
                f"computation, takes {common.fmt(contract['cpu'], 0)} % at 1 kHz + 500 Hz "
                'joint states: the CPU floor the 55 % goal is measured against (see '
-               '"Floors").')
+               '"Floors", with the node whose core is stubbed).')
     return md
 
 
@@ -680,27 +688,34 @@ def _floors_md(results, headline) -> str:
     """Describe the CPU floor (contract relay) and the latency floor from onset, and judge."""
     md = ['The contract relay (`bench/dds_publisher.py contract`) does what any node meeting '
           'the contract must do, with no computation: it takes `wrench` and `joint_states` '
-          "as the detector does (raw, the detector's QoS, every queued sample taken in one "
-          "loop per wake-up, the detector's executor) and publishes one `~/collision` Bool "
-          'and one `~/compensated_wrench` per wrench, parsed and serialized with '
-          "`collision_detector.ros.cdr`, the detector's QoS. Its CPU (below, per rate) is "
-          "what the middleware and rclpy cost for the contract's traffic alone.\n"]
+          "as the detector does (raw, the detector's QoS and executor, and its wake-ups: "
+          '`collision_detector.ros.overload.serve`, the queued samples taken in a loop, then '
+          'the next wrench waited for without the executor) and publishes one `~/collision` '
+          'Bool and one `~/compensated_wrench` per wrench, parsed and serialized with '
+          "`collision_detector.ros.cdr`, the detector's QoS, in the detector's bursts. Its "
+          "CPU (below, per rate) is what the middleware and rclpy cost for the contract's "
+          'traffic alone. "core stubbed" (1 kHz): the detector node itself with a stub for '
+          'its core (every sample free, settled at once, joint states ignored), so that '
+          'node − core stubbed is what the judgement costs inside the node, and core '
+          'stubbed − contract relay what the node costs of its own.\n']
     rows = []
     for rate in sorted({r['rate'] for r in results if r['kind'] == 'contract'}):
         contract = _find(results, 'contract', rate, False)
         node = _find(results, 'node', rate, False)
         relay = _find(results, 'relay', rate, False)
+        stubbed = _find(results, 'framework', rate, False)
         rows.append([f'{rate / 1e3:g} kHz', common.fmt(contract['cpu'], 0),
                      common.fmt(contract['cpu_main'], 0), common.fmt(contract['dropped'], 1),
                      common.fmt(contract['latency_median'], 2),
+                     common.fmt(stubbed['cpu'], 0) if stubbed else '–',
                      common.fmt(node['cpu'], 0) if node else '–',
                      common.fmt(node['dropped'], 1) if node else '–',
                      common.fmt(relay['cpu'], 0) if relay else '–'])
     if rows:
         md.append(common.md_table(
             ['wrench rate', 'contract relay CPU (%)', 'its main thread (%)', 'dropped (%)',
-             'latency median (ms)', 'node CPU (%)', 'node dropped (%)',
-             'minimal relay CPU (%)'], rows) + '\n')
+             'latency median (ms)', 'node, core stubbed CPU (%)', 'node CPU (%)',
+             'node dropped (%)', 'minimal relay CPU (%)'], rows) + '\n')
     floors = headline.get('onset_floors', {})
     if not floors:
         return '\n'.join(md)

@@ -29,6 +29,10 @@ Processes of the DDS benchmark (``bench/dds.py``): the cell's driver, a receiver
     ``~/collision`` Bool (false) and one ``~/compensated_wrench`` (the reading itself, same
     stamp and frame), parsed and serialized with ``collision_detector.ros.cdr`` and the
     detector's QoS.
+``python -m bench.dds_publisher framework --params FILE``
+    The detector node itself with its core replaced by a stub (every sample judged free
+    and settled at once with a zero compensated wrench, joint states ignored): the node's
+    own cost without the judgement, between the contract relay's and the detector's.
 """
 
 import argparse
@@ -372,6 +376,24 @@ def contract(args) -> int:
     return 0
 
 
+def framework(args) -> int:
+    """Run the detector node with a stub for its core (see the module's docstring)."""
+    from collision_detector import pipeline
+    from collision_detector.ros import node
+
+    zero = np.zeros(6)
+
+    def process(self, stamp, wrench, frame_id=''):
+        return pipeline.SampleResult(stamp, False, compensated=zero, settled=((stamp, zero),))
+
+    pipeline.Pipeline.process = process
+    pipeline.Pipeline.process_batch = lambda self, stamps, wrenches, frame_ids: [
+        process(self, stamp, wrench) for stamp, wrench in zip(stamps, wrenches)]
+    pipeline.Pipeline.add_joint_state = lambda self, *joint_state: None
+    pipeline.Pipeline.settle = lambda self: ()
+    return node.main(['collision_detector_node', '--ros-args', '--params-file', args.params])
+
+
 def main(argv=None) -> int:
     """Parse the role and its options and run it."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -394,9 +416,11 @@ def main(argv=None) -> int:
     rec.add_argument('--out', required=True)
     roles.add_parser('relay')
     roles.add_parser('contract')
+    stub = roles.add_parser('framework')
+    stub.add_argument('--params', required=True, help="the detector's params file")
     args = parser.parse_args(argv)
-    return {'publish': publish, 'receive': receive, 'relay': relay,
-            'contract': contract}[args.role](args)
+    return {'publish': publish, 'receive': receive, 'relay': relay, 'contract': contract,
+            'framework': framework}[args.role](args)
 
 
 if __name__ == '__main__':
