@@ -1084,8 +1084,8 @@ class JointStateBuffer:
         window, slack = self._centred_window(v_stamps[start:hi] - stamp, lo - start)
         # One product gives the fit, its residual and the evidence of each jerk step (the
         # residual along the step's shape). The reductions are the ufuncs' own (the
-        # array methods wrap them in Python).
-        result = window.operator @ velocities.values[start:hi]
+        # array methods wrap them in Python); np.dot the BLAS product @ makes.
+        result = np.dot(window.operator, velocities.values[start:hi])
         steps = window.steps
         residual = result[3:steps]
         # The evidence a joint a row (a C-ordered copy): its maxima over the steps then run

@@ -200,7 +200,7 @@ class LoadPredictor:
         # (stamp, change of the payload's parameters): samples stamped at or before a
         # change were measured with the payload before it.
         self._payload_changes: deque = deque()
-        # (timeout (s), the held path's weights): see _path.
+        # (timeout (s), the held path's weights, ones summing |B| over the joints): _path.
         self._nodes: tuple = (None,)
         # (bound, noise, widening parts) of the newest causal state: successive causal
         # states share their bound's arrays while the stream's noise is not measured anew.
@@ -542,7 +542,7 @@ class LoadPredictor:
         if path is None:
             path = prediction.path = self._path(prediction)
         jerk = self.config.max_jerk
-        both = np.array((1.0, age, age * age, jerk * age)) @ path
+        both = np.dot(np.array((1.0, age, age * age, jerk * age)), path)
         if 0.5 * jerk * age * age <= _DRIFT_FLOOR:
             return both[:6], both[6:]
         return both[:6], both[6:] + self._drift(prediction, age)
@@ -552,17 +552,17 @@ class LoadPredictor:
         span = self.config.timeout
         nodes = self._nodes
         if nodes[0] != span:
-            nodes = self._nodes = (span, *_held_nodes(span))
+            nodes = self._nodes = (span, *_held_nodes(span), np.ones(self.dynamics.n))
         state, wrench = prediction.state, self.dynamics.sensor_wrench
         ddq = state.ddq
         # q at T/2 and T, then q̇ there.
-        held = nodes[1] @ np.array((state.q, state.dq, ddq))
+        held = np.dot(nodes[1], np.array((state.q, state.dq, ddq)))
         path = np.zeros((4, 12))
         path[0, :6] = prediction.load
-        path[1:3, :6] = nodes[2] @ np.array((prediction.load, wrench(held[0], held[2], ddq),
-                                             wrench(held[1], held[3], ddq)))
+        path[1:3, :6] = np.dot(nodes[2], np.array((prediction.load, wrench(held[0], held[2], ddq),
+                                                   wrench(held[1], held[3], ddq))))
         if prediction.growth is None:
-            prediction.growth = prediction.sensitivity @ np.ones(self.dynamics.n)
+            prediction.growth = np.dot(prediction.sensitivity, nodes[3])
         path[0, 6:] = prediction.widening
         path[3, 6:] = prediction.growth
         return path
