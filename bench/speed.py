@@ -572,6 +572,76 @@ def jitter_markdown(timed: dict, plan: dict) -> str:
     return '\n'.join(md)
 
 
+def paced_timings(plan: dict) -> dict:
+    """
+    Time the core fed back to back and paced as the node's wake-ups pace it.
+
+    The same events (free motion then a push), one pass fed in a loop, the next with each
+    call made at its event's time on the wall clock (a wrench every 1 ms, a joint state
+    every 2 ms: the thread sleeps between calls, as the node's does between wake-ups at
+    1 kHz), alternately, ``plan['repeats']`` times each. CPU time of the calling thread
+    (``time.thread_time_ns``). Returns {(robot, paced): {'process': stats, 'joint_state':
+    stats, 'per_wrench': µs}}: ``add_joint_state`` with ``settle``, and the per-wrench
+    mean of both.
+    """
+    result = {}
+    clock = time.thread_time_ns
+    for robot in ROBOTS:
+        events, _ = _events(robot, plan)
+        for _ in range(plan['repeats']):
+            for paced in (False, True):
+                pipeline = Pipeline(common.dynamics(robot), common.pipeline_config(robot))
+                wrench, joint = [], []
+                start = time.monotonic() + 0.01
+                for event in events:
+                    if paced:
+                        pause = start + event[1] - events[0][1] - time.monotonic()
+                        if pause > 0.0:
+                            time.sleep(pause)
+                    begin = clock()
+                    if event[0] == 'joint_state':
+                        pipeline.add_joint_state(*event[1:])
+                        pipeline.settle()
+                        joint.append(clock() - begin)
+                    else:
+                        pipeline.process(event[1], event[2])
+                        wrench.append(clock() - begin)
+                entry = result.setdefault((robot, paced), {'process': [], 'joint_state': [],
+                                                           'total': 0, 'wrenches': 0})
+                entry['process'] += wrench
+                entry['joint_state'] += joint
+                entry['total'] += sum(wrench) + sum(joint)
+                entry['wrenches'] += len(wrench)
+    return {key: {'process': _stats(entry['process']),
+                  'joint_state': _stats(entry['joint_state']),
+                  'per_wrench': 1e-3 * entry['total'] / max(entry['wrenches'], 1)}
+            for key, entry in result.items()}
+
+
+def paced_markdown(timed: dict, plan: dict) -> str:
+    """Return the markdown of :func:`paced_timings`."""
+    md = ['## Speed: the core paced as the node paces it\n',
+          f"Events: {plan['free']} s free motion then a {plan['push']} s push while moving, "
+          '1 kHz wrench / 500 Hz joint states, fed to a fresh pipeline back to back ("loop") '
+          'or each call at its event\'s time on the wall clock ("paced": the thread sleeps '
+          "between calls, as the node's main thread sleeps between its wake-ups at 1 kHz), "
+          f"alternately x{plan['repeats']}. CPU time of the calling thread per call (µs): "
+          'after a sleep the caches hold what other threads and processes left in them, '
+          'and every call pays for reloading its own code and data.\n']
+    rows = []
+    for (robot, paced), stats in timed.items():
+        rows.append([common.ROBOT_LABELS[robot], 'paced' if paced else 'loop',
+                     common.fmt(stats['process']['median'], 0),
+                     common.fmt(stats['process']['p99'], 0),
+                     common.fmt(stats['joint_state']['median'], 0),
+                     common.fmt(stats['joint_state']['p99'], 0),
+                     common.fmt(stats['per_wrench'], 0)])
+    md.append(common.md_table(['robot', 'fed', 'process median', 'p99',
+                               'add_joint_state + settle median', 'p99',
+                               'per wrench sample (mean)'], rows))
+    return '\n'.join(md)
+
+
 # Run in a subprocess with another tree's collision_detector (the baseline) imported first:
 # its submodules then load from that tree, the benchmark's own code from this one.
 _BASELINE_SCRIPT = """
@@ -622,7 +692,8 @@ def run(out, figures, facts: dict, quick: bool = False, jobs: int = 1,
     _fig(results, micro, facts, figures / 'speed.png', settings)
     markdown = (_markdown(results, micro, profiles, plan, settings) + '\n\n'
                 + batches_markdown(batches(plan), plan) + '\n\n'
-                + jitter_markdown(jitter_timings(plan), plan) + '\n\n' + model_sources(plan))
+                + jitter_markdown(jitter_timings(plan), plan) + '\n\n'
+                + paced_markdown(paced_timings(plan), plan) + '\n\n' + model_sources(plan))
     if before is not None:
         markdown = _side_by_side(results, before, baseline['ref']) + '\n' + markdown
     headline = _headline(results, micro)
@@ -788,8 +859,11 @@ def _markdown(results, micro, profiles, plan, settings) -> str:
 
 if __name__ == '__main__':
     # The batch and jitter tables alone: python -m bench.speed [--quick] [--jitter]
-    # (--jitter: the jitter table only).
+    # (--jitter: the jitter table only; --paced: the paced table only).
     chosen = QUICK if '--quick' in sys.argv[1:] else FULL
+    if '--paced' in sys.argv[1:]:
+        print(paced_markdown(paced_timings(chosen), chosen))
+        sys.exit()
     if '--jitter' not in sys.argv[1:]:
         print(batches_markdown(batches(chosen), chosen) + '\n')
     print(jitter_markdown(jitter_timings(chosen), chosen))
