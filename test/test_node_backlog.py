@@ -239,3 +239,45 @@ def test_an_error_in_a_batch_is_counted_and_its_samples_judged_one_by_one(contex
     assert guard.errors == 1 and 'LinAlgError in wrench batch' in guard.last
     # Raised before judging any sample: the samples judged one by one answer as the twin.
     assert got[:3] == expected[:3]
+
+
+def test_a_wrench_taken_as_the_budget_ends_is_judged_with_the_joint_states_before_it(
+        context, dynamics):
+    """
+    The wake-up's budget runs out between taking a wrench and its joint states.
+
+    The joint state queued before it (stamped before it) is handled first all the same,
+    as a replay has it: the budget bounds the wrenches a wake-up takes, not the joint
+    states a wrench taken needs.
+    """
+    joint_states, wrenches = _stream(dynamics, 0.01)
+    node = _node(context, '/budget_edge')
+    driver = rclpy.create_node('driver', namespace='/budget_edge', context=context)
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    wrench_pub = driver.create_publisher(type(wrenches[0][1]), 'wrench', reliable)
+    joint_pub = driver.create_publisher(type(joint_states[0][1]), 'joint_states', reliable)
+    calls = []
+    pipeline = node.pipeline
+    for name in ('add_joint_state', 'process'):
+        method = getattr(pipeline, name)
+        setattr(pipeline, name, lambda stamp, *args, _m=method, _n=name: (
+            calls.append((_n, stamp)), _m(stamp, *args))[1])
+    try:
+        assert rh.wait_for(lambda: wrench_pub.get_subscription_count() > 0
+                           and joint_pub.get_subscription_count() > 0, 10.0)
+        time.sleep(0.3)
+        joint_stamp, joint_msg = joint_states[0]
+        wrench_stamp, wrench_msg = wrenches[0]
+        assert joint_stamp < wrench_stamp
+        joint_pub.publish(joint_msg)
+        wrench_pub.publish(wrench_msg)
+        time.sleep(0.3)  # both queued in the node's subscriptions (it is not spun)
+        # The budget allows one look: the wrench is taken, then the budget is over.
+        node._budget = Budget(seconds=1.0, clock=iter([0.0, 0.5] + [2.0] * 100).__next__)
+        node._budget.start()
+        node._drain()
+        assert calls == [('add_joint_state', joint_stamp), ('process', wrench_stamp)]
+        assert len(node._collision_pub.published) == 1
+    finally:
+        driver.destroy_node()
+        node.destroy_node()

@@ -312,14 +312,20 @@ class CollisionDetectorNode(Node):
 
     def _drain_joint_states(self, until: float = math.inf):
         """
-        Handle the queued joint states stamped up to ``until`` (s), within the budget.
+        Handle the queued joint states stamped up to ``until`` (s).
 
         The first one past it is held for a later wrench: after a backlog (a stall, a
         burst) the joint states then stay in step with the wrenches being judged instead
         of running ahead of them by the whole backlog, out of the buffers' reach. The run
         of wrenches taken before is judged before the first joint state handled here.
+        Those a wrench already taken needs (``until`` finite) are handled whatever the
+        budget says, up to the queue's depth (a flood of them stays bounded), so that the
+        wrench is judged with them as a replay judges it; with no wrench waiting for them
+        (``until`` infinite) they are handled within the budget.
         """
-        while self._budget.left():
+        needed = SENSOR_QOS.depth if until < math.inf else 0
+        while needed > 0 or self._budget.left():
+            needed -= 1
             held = self._held_joint_state
             if held is None:
                 msg = take(self._joint_sub)
