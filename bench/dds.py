@@ -871,7 +871,7 @@ def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
           "calls; the rest is the middleware's own threads).\n",
           _cpu_table(results) + '\n',
           '### Every case\n']
-    order = {'baseline': 0, 'node': 1, 'contract': 2, 'relay': 3}
+    order = {'baseline': 0, 'node': 1, 'framework': 2, 'contract': 3, 'relay': 4}
     rows = [_row(r) for r in sorted(
         results, key=lambda r: (r['rate'], r['pushes'], order[r['kind']]))]
     md.append(common.md_table(
