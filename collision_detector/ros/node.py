@@ -78,6 +78,10 @@ FLUSH_EVERY = 10
 # own, its flag waiting for no other sample's judgement; one behind catches up at a lower
 # cost per sample. Twice the settled look-ahead, the lag the node calls late.
 BEHIND = 0.05
+# Joint states a wrench already taken needs (stamped before it) that are handled beyond the
+# wake-up's budget: all it needs in a steady stream of joint states at up to twice the
+# wrench rate; the rest of a backlog's stay within the budget (see _drain_joint_states).
+DUE_BEYOND_BUDGET = 2
 # Exit status of main when an unexpected error kept recurring (see guard.ErrorGuard).
 EXIT_RECURRING_ERROR = 3
 
@@ -287,7 +291,7 @@ class CollisionDetectorNode(Node):
                 until = stamp + JOINTS_AHEAD
                 held = self._held_joint_state
                 if held is None or held[0] <= until:  # some joint state may be needed
-                    self._drain_joint_states(until)
+                    self._drain_joint_states(until, stamp)
                 waited = self._waited(arrival, stamp)
                 if waited > lag.stale_limit:
                     self._judge_run()
@@ -310,22 +314,23 @@ class CollisionDetectorNode(Node):
         else:
             self._guarded(self._handle_wrench, data)
 
-    def _drain_joint_states(self, until: float = math.inf):
+    def _drain_joint_states(self, until: float = math.inf, due: float = -math.inf):
         """
-        Handle the queued joint states stamped up to ``until`` (s).
+        Handle the queued joint states stamped up to ``until`` (s), within the budget.
 
         The first one past it is held for a later wrench: after a backlog (a stall, a
         burst) the joint states then stay in step with the wrenches being judged instead
         of running ahead of them by the whole backlog, out of the buffers' reach. The run
         of wrenches taken before is judged before the first joint state handled here.
-        Those a wrench already taken needs (``until`` finite) are handled whatever the
-        budget says, up to the queue's depth (a flood of them stays bounded), so that the
-        wrench is judged with them as a replay judges it; with no wrench waiting for them
-        (``until`` infinite) they are handled within the budget.
+        Up to :data:`DUE_BEYOND_BUDGET` of those stamped up to ``due`` (s: the stamp of a
+        wrench already taken) are handled whatever the budget says: the wrench is then
+        judged with the joint states from before it, as a replay judges it, also when the
+        budget ends between its take and theirs. More than that (a wrench after samples
+        lost in a flood) stay within the budget: under overload the wrenches are judged,
+        on older joint states if need be, rather than every joint state handled first.
         """
-        needed = SENSOR_QOS.depth if until < math.inf else 0
-        while needed > 0 or self._budget.left():
-            needed -= 1
+        needed = DUE_BEYOND_BUDGET
+        while True:
             held = self._held_joint_state
             if held is None:
                 msg = take(self._joint_sub)
@@ -335,8 +340,12 @@ class CollisionDetectorNode(Node):
                     held = (cdr.parse_stamp(msg), msg)
                 except ValueError:
                     held = (-math.inf, msg)  # malformed: handled (and reported) at once
-            if held[0] > until:
                 self._held_joint_state = held
+            if held[0] > until:
+                return
+            if held[0] <= due and needed > 0:
+                needed -= 1
+            elif not self._budget.left():
                 return
             self._held_joint_state = None
             if self._run:
@@ -353,7 +362,7 @@ class CollisionDetectorNode(Node):
             stamp = cdr.parse_stamp(wrench)
         except ValueError:
             stamp = math.inf  # malformed: its judgement needs no joint state
-        self._drain_joint_states(stamp + JOINTS_AHEAD)
+        self._drain_joint_states(stamp + JOINTS_AHEAD, stamp if stamp < math.inf else -math.inf)
         return stamp
 
     def _judge_run(self):
