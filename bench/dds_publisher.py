@@ -332,9 +332,8 @@ def contract(args) -> int:
             queued.clear()
 
     def drain() -> bool:
-        # As the detector's, without the judgement: the joint states queued taken (their
-        # stamps parsed), each wrench parsed and timed, one flag and one wrench out per
-        # wrench in bursts.
+        # As the detector's, without the judgement: the queued joint states taken, each
+        # wrench parsed and timed, one flag and one wrench out per wrench in bursts.
         taken = 0
         while budget.left():
             while take(joints) is not None:
