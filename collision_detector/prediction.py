@@ -200,8 +200,9 @@ class LoadPredictor:
         # (stamp, change of the payload's parameters): samples stamped at or before a
         # change were measured with the payload before it.
         self._payload_changes: deque = deque()
-        # (timeout (s), the held path's weights, ones summing |B| over the joints): _path.
+        # (timeout (s), the held path's weights): see _path.
         self._nodes: tuple = (None,)
+        self._ones = np.ones(dynamics.n)  # sums |B| over the joints (the held path's growth)
         # (bound, noise, widening parts) of the newest causal state: successive causal
         # states share their bound's arrays while the stream's noise is not measured anew.
         self._causal_parts: tuple = (None, None, None)
@@ -552,7 +553,7 @@ class LoadPredictor:
         span = self.config.timeout
         nodes = self._nodes
         if nodes[0] != span:
-            nodes = self._nodes = (span, *_held_nodes(span), np.ones(self.dynamics.n))
+            nodes = self._nodes = (span, *_held_nodes(span))
         state, wrench = prediction.state, self.dynamics.sensor_wrench
         ddq = state.ddq
         # q at T/2 and T, then q̇ there.
@@ -562,7 +563,7 @@ class LoadPredictor:
         path[1:3, :6] = np.dot(nodes[2], np.array((prediction.load, wrench(held[0], held[2], ddq),
                                                    wrench(held[1], held[3], ddq))))
         if prediction.growth is None:
-            prediction.growth = np.dot(prediction.sensitivity, nodes[3])
+            prediction.growth = np.dot(prediction.sensitivity, self._ones)
         path[0, 6:] = prediction.widening
         path[3, 6:] = prediction.growth
         return path

@@ -360,9 +360,10 @@ class CollisionDetectorNode(Node):
         """
         try:
             stamp = cdr.parse_stamp(wrench)
-        except ValueError:
-            stamp = math.inf  # malformed: its judgement needs no joint state
-        self._drain_joint_states(stamp + JOINTS_AHEAD, stamp if stamp < math.inf else -math.inf)
+        except ValueError:  # malformed: its judgement needs no joint state
+            self._drain_joint_states()
+            return math.inf
+        self._drain_joint_states(stamp + JOINTS_AHEAD, stamp)
         return stamp
 
     def _judge_run(self):
