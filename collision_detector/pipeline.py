@@ -407,8 +407,9 @@ class Pipeline:
         """
         Carry ``payload`` (last link's frame) on every sample after the last one judged.
 
-        Also while a collision is active (its state is kept); a sample still waiting for
-        its settled prediction is judged with the payload it was measured with.
+        Also while a collision is active (its state is kept). The buffered predictions
+        move to it, load and threshold widening; a sample still waiting for its settled
+        prediction is judged with the payload it was measured with (load and widening).
         """
         self.predictor.set_payload(payload, self._last_stamp)
 

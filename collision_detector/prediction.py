@@ -24,9 +24,13 @@ Two predictions are kept, as :mod:`joint_state` explains:
 A payload set at run time applies to the wrench samples stamped after the last one judged
 before the change: the buffered predictions are moved to the new payload at once (the load
 is linear in the payload's parameters, and each prediction's linear map is evaluated then,
-at the state it was predicted from), and a
-sample stamped before the change, still waiting for its settled prediction, is judged with
-the payload it was measured with.
+at the state it was predicted from), and so is their widening (B depends on the payload's
+inertia: it is evaluated again at each immediate prediction's state, and everything made
+from it, the held path, its growth and the q̈-error set, after it), so that a sample after
+the change gets what a detector that always carried the new payload would. A sample stamped
+at or before the change, still waiting for its settled prediction, is judged with the
+payload it was measured with: its load and its widening (kept, or for a settled prediction
+made after the change, evaluated with the payload before it when such a sample asks).
 """
 
 import bisect
@@ -85,6 +89,12 @@ class Prediction:
     error_model : tuple or None
         (δ (6,), :class:`~.detection.ErrorModel`) for :meth:`LoadPredictor.error_set`,
         computed when first asked for at these thresholds (immediate predictions only).
+    source : Prediction or None
+        The immediate prediction whose |B| the widening takes (settled predictions only:
+        the newest when it was made).
+    earlier : tuple
+        ((payload change, (6,) widening), ...): the widening with the payload before each
+        change still buffered, for the samples stamped at or before it (N and N m).
 
     """
 
@@ -101,6 +111,8 @@ class Prediction:
     twin: Optional['Prediction'] = None
     acceleration: Optional[np.ndarray] = None
     error_model: Optional[tuple] = None
+    source: Optional['Prediction'] = None
+    earlier: tuple = ()
 
 
 # Velocity drift (rad/s) from which the drift of q̇ and q is bounded too, and the position
@@ -197,8 +209,8 @@ class LoadPredictor:
         # Enough to judge wrenches that lag the joint states by up to the timeout.
         self._immediate: deque = deque(maxlen=max(8, config.capacity // 2))
         self._settled: deque = deque(maxlen=max(8, config.capacity // 4))
-        # (stamp, change of the payload's parameters): samples stamped at or before a
-        # change were measured with the payload before it.
+        # (stamp, change of the payload's parameters, the payload before it): samples
+        # stamped at or before a change were measured with the payload before it.
         self._payload_changes: deque = deque()
         # (timeout (s), the held path's weights): see _path.
         self._nodes: tuple = (None,)
@@ -251,24 +263,70 @@ class LoadPredictor:
         """
         Carry ``payload`` (last link's frame) on wrench samples stamped after ``stamp`` (s).
 
-        Every buffered prediction moves to the new payload; samples at or before ``stamp``
-        keep the old one (see the module's description).
+        Every buffered prediction moves to the new payload, its load and its widening;
+        samples at or before ``stamp`` keep the old one (see the module's description).
         """
-        before = self.dynamics.payload_parameters
-        self.dynamics.set_payload(payload)
-        change = self.dynamics.payload_parameters - before
+        dynamics = self.dynamics
+        old, before = dynamics.payload, dynamics.payload_parameters
+        dynamics.set_payload(payload)
+        change = dynamics.payload_parameters - before
+        if not change.any():
+            return
+        record = (stamp, change, old)
+        kept = bool(np.isfinite(stamp))  # -inf: no sample judged yet, none can be before
         for prediction in (*self._immediate, *self._settled):
             prediction.load = prediction.load + self._payload_map(prediction) @ change
+            if kept:
+                prediction.earlier += ((record, prediction.widening),)
+        done = set()
         for prediction in self._immediate:
-            # The held-q̈ path and the drift sensitivities are evaluated again when needed.
-            prediction.path = prediction.drift = None
-        if self._immediate:
-            newest = self._immediate[-1]
-            newest.acceleration = self.dynamics.acceleration_map(newest.state.q)
-            newest.sensitivity = np.abs(newest.acceleration)
-            newest.growth = newest.error_model = None
-        if np.isfinite(stamp) and change.any():
-            self._payload_changes.append((stamp, change))
+            self._carry(prediction)
+            done.add(id(prediction))
+        for prediction in self._settled:
+            source = prediction.source
+            if id(source) not in done:  # left the immediate ones since
+                self._carry(source)
+                done.add(id(source))
+            sensitivity = source.sensitivity
+            prediction.widening = _widening(sensitivity, sensitivity * sensitivity,
+                                            _widening_parts(prediction.state))
+        if kept:
+            self._payload_changes.append(record)
+
+    def _carry(self, prediction: Prediction):
+        """Evaluate again what of an immediate prediction B is in, after a payload change."""
+        state = prediction.state
+        # As add evaluates it: a detector that always carried this payload gets these.
+        _, accel = self.dynamics.load_terms(state.q, state.dq)
+        sensitivity = np.abs(accel)
+        prediction.acceleration, prediction.sensitivity = accel, sensitivity
+        prediction.widening = _widening(sensitivity, sensitivity * sensitivity,
+                                        _widening_parts(state))
+        # The held-q̈ path, its growth, the drift sensitivities (the load's, which the
+        # payload is in too) and the q̈-error set are evaluated again when needed.
+        prediction.path = prediction.growth = prediction.drift = None
+        prediction.error_model = None
+
+    def _widening_before(self, prediction: Prediction, record: tuple) -> np.ndarray:
+        """
+        Return a prediction's widening with the payload before a change, N and N m.
+
+        For the samples stamped at or before the change (``record``). Kept at the change
+        for the predictions buffered then; one made after it (a settled prediction at a
+        stamp before it, or the next one) takes its source's |B| (an immediate one its
+        own) evaluated with that payload, as a detector that never changed it would.
+        """
+        for known, widening in prediction.earlier:
+            if known is record:
+                return widening
+        source = prediction if prediction.source is None else prediction.source
+        _, accel = self.dynamics.load_terms_carrying(record[2], source.state.q,
+                                                     source.state.dq)
+        sensitivity = np.abs(accel)
+        widening = _widening(sensitivity, sensitivity * sensitivity,
+                             _widening_parts(prediction.state))
+        prediction.earlier += ((record, widening),)
+        return widening
 
     def _payload_map(self, prediction: Prediction) -> np.ndarray:
         """Return the payload map at a prediction's state (it does not depend on the payload)."""
@@ -289,15 +347,26 @@ class LoadPredictor:
 
     def _between(self, before: Prediction, after: Prediction, stamp: float
                  ) -> Tuple[np.ndarray, np.ndarray]:
-        """Load and widening on the line through two predictions, at ``stamp`` (s)."""
+        """
+        Load and widening on the line through two predictions, at ``stamp`` (s).
+
+        At or before a payload change, both with the payload before it (the oldest such
+        change's: the changes are in order of stamp).
+        """
         weight = (stamp - before.stamp) / (after.stamp - before.stamp)
         load = before.load + weight * (after.load - before.load)
-        for changed, change in self._current_changes():
-            if stamp <= changed:
+        widening = None
+        for record in self._current_changes():
+            if stamp <= record[0]:
                 first = self._payload_map(before)
                 payload_map = first + weight * (self._payload_map(after) - first)
-                load = load - payload_map @ change
-        return load, before.widening + weight * (after.widening - before.widening)
+                load = load - payload_map @ record[1]
+                if widening is None:
+                    first = self._widening_before(before, record)
+                    widening = first + weight * (self._widening_before(after, record) - first)
+        if widening is None:
+            widening = before.widening + weight * (after.widening - before.widening)
+        return load, widening
 
     @property
     def settled_until(self) -> float:
@@ -334,16 +403,18 @@ class LoadPredictor:
             stamp=stamp, load=bias + np.dot(accel, state.ddq),
             widening=_widening(sensitivity, squared, known[2]), state=state,
             sensitivity=sensitivity, acceleration=accel))
-        self._settle_up_to(stamp - joints.lookahead + joints.tolerance, sensitivity, squared)
+        self._settle_up_to(stamp - joints.lookahead + joints.tolerance, squared)
         return problem
 
-    def _settle_up_to(self, horizon: float, sensitivity: np.ndarray, squared: np.ndarray):
+    def _settle_up_to(self, horizon: float, squared: np.ndarray):
         """
         Make settled predictions at every joint-state stamp up to ``horizon`` (s).
 
-        Their widening takes the newest joint state's |B| (``sensitivity``, with its square
-        ``squared``, (6, n)): it changes little over the look-ahead.
+        Their widening takes the newest immediate prediction's |B| (its ``sensitivity``,
+        with its square ``squared``, (6, n)): it changes little over the look-ahead.
         """
+        source = self._immediate[-1]
+        sensitivity = source.sensitivity
         stamps = self._joints.stamps
         start, stop = stamps.searchsorted((self.settled_until, horizon), side='right').tolist()
         for index, stamp in enumerate(stamps[start:stop].tolist(), start):
@@ -353,7 +424,8 @@ class LoadPredictor:
                 self._settled.append(Prediction(
                     stamp=stamp, load=self.dynamics.sensor_wrench(state.q, state.dq, state.ddq),
                     widening=_widening(sensitivity, squared, _widening_parts(state)),
-                    state=state, twin=self._immediate_at(stamp, len(stamps) - index)))
+                    state=state, twin=self._immediate_at(stamp, len(stamps) - index),
+                    source=source))
 
     def _immediate_at(self, stamp: float, back: int) -> Optional[Prediction]:
         """
@@ -665,14 +737,23 @@ class LoadPredictor:
         """:meth:`_between` at (k,) stamps ``times`` (s): (k, 6) loads and widenings."""
         weight = ((times - before.stamp) / (after.stamp - before.stamp))[:, None]
         load = before.load + weight * (after.load - before.load)
-        for changed, change in self._current_changes():
+        widening = before.widening + weight * (after.widening - before.widening)
+        later = -np.inf  # the previous change's stamp: the rows after it are another's
+        for record in self._current_changes():
+            changed = record[0]
             earlier = np.flatnonzero(times <= changed)
             if earlier.size:
                 first = self._payload_map(before)
                 payload_map = first + weight[earlier, :, None] * (
                     self._payload_map(after) - first)
-                load[earlier] -= payload_map @ change
-        return load, before.widening + weight * (after.widening - before.widening)
+                load[earlier] -= payload_map @ record[1]
+                rows = earlier[times[earlier] > later]
+                if rows.size:
+                    first = self._widening_before(before, record)
+                    widening[rows] = first + weight[rows] * (
+                        self._widening_before(after, record) - first)
+            later = changed
+        return load, widening
 
     def current_poses(self) -> Optional[np.ndarray]:
         """Link placements (n + 1, 4, 4) at the newest joint state, None before one."""

@@ -184,7 +184,7 @@ def _state(pipeline):
         settled._frames, settled._estimated_frames, settled._estimated_at,
         [prediction.stamp for prediction in predictor._settled],
         [prediction.stamp for prediction in predictor._immediate],
-        [stamp for stamp, _ in predictor._payload_changes]))
+        [change[0] for change in predictor._payload_changes]))
 
 
 def _batched(pipeline, events, rng, largest=30, twin=None):

@@ -16,6 +16,7 @@ from collision_detector.model.dynamics import RobotDynamics
 from collision_detector.model.validation import load_params_file, ParameterError
 from collision_detector.pipeline import Pipeline, PipelineConfig
 from collision_detector.sim.cell import CellConfig, Push, SimulatedCell
+from collision_detector.sim.model_error import perturbed_params
 from collision_detector.sim.trajectory import MotionCycle
 import numpy as np
 import pytest
@@ -179,3 +180,246 @@ def test_settled_loads_taken_together_are_those_taken_one_by_one():
     # The payload change is in it: samples before it are predicted without the tool.
     before = loads[stamps < switch - 0.001]
     assert len(before) and np.all(np.abs(before[:, 2] - loads[-1, 2]) > 10.0)
+
+
+# A grasp during a fast motion: 2 rad/s² on every joint with ramps of 0.2 s, a jerk of
+# 2 a / blend = 20 rad/s³ (the default bound: the causal q̈ estimate lags as far as it may),
+# the payload taken mid-ramp. HEAVY is a UR5e-class arm's rated payload, 12 cm off the flange.
+HEAVY = RigidBody(5.0, np.array([0.0, 0.0, 0.12]), np.diag([0.02, 0.02, 0.01]))
+GRASP = 0.3009  # s, mid-ramp; a wrench sample of the newest joint state is judged before it
+
+
+def _fast(n):
+    return MotionCycle(targets=tuple(0.8 * (-1) ** i for i in range(n)),
+                       accelerations=(2.0,) * n, blend=0.2, hold=0.2)
+
+
+def _grasp_events(truth, lag, seed=3, t_end=GRASP + 0.15):
+    """Return the cell's events, joint states ``lag`` (s) ahead, the payload told after GRASP."""
+    cell = SimulatedCell(truth, _fast(truth.n), config=CellConfig(seed=seed),
+                         payloads=[(GRASP, HEAVY)])
+    keyed = [(event[1] - (lag if event[0] == 'joint_state' else 0.0), event)
+             for event in cell.run(t_end=t_end, t_start=0.001)]
+    keyed.append((GRASP + 1e-9, ('payload',)))
+    keyed.sort(key=lambda entry: entry[0])
+    return [event for _, event in keyed]
+
+
+def _judge(dynamics, events, carried, payload=HEAVY):
+    """
+    Feed the events to a pipeline on ``dynamics``, told of the payload or not.
+
+    ``carried``: 'told' (``payload`` set at the event), 'never' (no payload) or 'always'
+    (``payload`` from the start).
+
+    Returns its results, the settled stage's judgements (stamp, compensated, widening,
+    whether the payload event had passed), the q̈-error set after each sample, and the
+    settled predictions' reach when the payload event passed (s).
+    """
+    if carried == 'always':
+        dynamics.set_payload(payload)
+    pipeline = Pipeline(dynamics, PipelineConfig())
+    settled, sets, results = [], [], []
+    passed = [False, None]
+    pipeline.settled.listener = lambda stamp, row, widening: settled.append(
+        (stamp, row, widening, passed[0]))
+    nominal = pipeline.config.detection.thresholds
+    for event in events:
+        if event[0] == 'payload':
+            if carried == 'told':
+                pipeline.set_payload(payload)
+            passed[:] = True, pipeline.predictor.settled_until
+        elif event[0] == 'joint_state':
+            pipeline.add_joint_state(*event[1:])
+        else:
+            results.append(pipeline.process(event[1], event[2]))
+            sets.append(None if results[-1].fault else
+                        pipeline.predictor.error_set(event[1], nominal))
+    return results, settled, sets, passed[1]
+
+
+def _close(got, expected, scale):
+    """Equal to round-off: 1e-9 of the values' scale."""
+    np.testing.assert_allclose(got, expected, rtol=0.0, atol=1e-9 * scale)
+
+
+@pytest.mark.parametrize('name, lag', [('six_dof_arm', 0.0), ('six_dof_arm', 0.04),
+                                       ('panda_urdf', 0.02), ('paper_robot', 0.0)])
+def test_after_a_payload_change_the_widening_is_the_new_payloads(name, lag):
+    """
+    After the change, each sample is judged as by a twin that always carried the payload.
+
+    Immediate and settled load and widening, the q̈-error set; at or before it, settled
+    load and widening as by a twin that never carried it (twins on the same joint states).
+    """
+    events = _grasp_events(_robot(name), lag)
+    told, always, never = (_judge(_robot(name), events, carried)
+                           for carried in ('told', 'always', 'never'))
+    results, settled, sets, _ = told
+    after = [k for k, r in enumerate(results) if r.stamp > GRASP and r.fault is None]
+    assert len(after) > 100
+    for k in after:
+        assert results[k].stamp == always[0][k].stamp
+        _close(results[k].thresholds, always[0][k].thresholds, 10.0)
+        _close(results[k].compensated, always[0][k].compensated, 100.0)
+    # The payload's share is no small part of the widening.
+    nominal = PipelineConfig().detection.thresholds
+    unloaded = np.array([never[0][k].thresholds - nominal for k in after])
+    grown = np.array([results[k].thresholds for k in after]) - nominal - unloaded
+    assert grown.max() > 0.3 * unloaded.max()
+    # The q̈-error set, from the same B (past the newest joint state: on time).
+    asked = [k for k in after if sets[k] is not None]
+    assert len(asked) > 50 or lag > 0.0
+    for k in asked:
+        theirs = always[2][k]
+        _close(sets[k].model.scaled, theirs.model.scaled, 100.0)
+        _close(sets[k].held, theirs.held, 1.0)
+        for ours, twin in ((sets[k].model.motion, theirs.model.motion),
+                           (sets[k].model.noise, theirs.model.noise)):
+            np.testing.assert_array_equal(ours, twin)
+    # The settled stage: after the change as the twin carrying it, at or before it as the
+    # twin never told, load and widening, also for the samples that waited across it.
+    for twin, side in ((always[1], lambda stamp: stamp > GRASP),
+                       (never[1], lambda stamp: stamp <= GRASP)):
+        ours = [entry for entry in settled if side(entry[0])]
+        theirs = [entry for entry in twin if side(entry[0])]
+        assert [e[0] for e in ours] == [e[0] for e in theirs] and len(ours) > 20
+        for (_, row, widening, _), (_, expected_row, expected_widening, _) in zip(ours, theirs):
+            _close(widening, expected_widening, 10.0)
+            _close(row, expected_row, 100.0)
+    # On time, samples stamped before the change wait across it, some of them between
+    # settled predictions made after it (their old widening evaluated when asked for).
+    waited = [entry[0] for entry in settled if entry[0] <= GRASP and entry[3]]
+    if lag == 0.0:
+        assert len(waited) >= 3 and max(waited) > told[3], (waited, told[3])
+
+
+def _six_dof(error):
+    """Return the six-DOF arm as the detector knows it, and the payload it is told."""
+    params = load_params_file(REPO_ROOT / 'config' / 'six_dof_arm.yaml')
+    if error == 'exact':
+        return RobotDynamics(description_from_params(params)), HEAVY
+    # Links' inertias off by up to 50 %, masses and centres of mass by up to 0.3 % (what
+    # the settled check tolerates in free motion); the payload's inertia 30 % high, its
+    # mass 0.2 % and its centre of mass 0.3 mm off (a static error of a fifth of the
+    # thresholds: 0.1 N, 0.015 N m).
+    wrong = perturbed_params(params, 0.003, 7, base=False)
+    wrong['links.inertia'] = perturbed_params(params, 0.5, 8, base=False)['links.inertia']
+    told = RigidBody(1.002 * HEAVY.mass, HEAVY.com + np.array([0.0, 3e-4, 0.0]),
+                     1.3 * HEAVY.inertia)
+    return RobotDynamics(description_from_params(wrong)), told
+
+
+@pytest.mark.parametrize('error', ['exact', 'perturbed'])
+def test_a_heavy_payload_grasped_in_a_fast_motion_raises_no_alarm(error):
+    """
+    A 5 kg grasp mid-ramp, joint states 40 ms ahead: the margin of a detector carrying it.
+
+    A UR5e-class arm takes its rated 5 kg mid-ramp while its joint states run 40 ms ahead
+    of the wrenches (a node that lags): the samples judged after the grasp are predicted
+    from joint states buffered before it, over the whole 40 ms. Their thresholds are those
+    of a detector that carried the payload all along, the grasp raises no alarm, and the
+    residual keeps the margin that detector leaves it: with the widening the buffered
+    predictions had before (the unloaded arm's), it would use twice as much of the
+    threshold on the wrist's moment.
+    """
+    lag = 0.04
+    truth = _robot('six_dof_arm')
+    events = _grasp_events(truth, lag)
+    told = _six_dof(error)[1]
+    results = {carried: _judge(_six_dof(error)[0], events, carried, told)[0]
+               for carried in ('told', 'always', 'never')}
+    ours = results['told']
+    assert not any(r.collision for r in ours if r.stamp > 0.1)
+    span = [k for k, r in enumerate(ours) if GRASP < r.stamp <= GRASP + lag]
+    assert len(span) >= 39 and all(ours[k].fault is None for k in span)
+    residual = np.array([np.abs(ours[k].compensated) for k in span])
+    used = {carried: np.max(residual / np.array([results[carried][k].thresholds
+                                                 for k in span]), axis=0)
+            for carried in results}
+    _close(used['told'], used['always'], 1.0)
+    assert np.all(used['told'] < 0.5), used
+    assert np.max(used['never'] / used['told']) > 1.5, used
+
+
+def test_a_payload_set_one_parameter_at_a_time_judges_each_sample_with_its_own():
+    """
+    A payload set in three steps: each sample judged with the payload of its stamp.
+
+    ``ros2 param set`` three times (mass, centre of mass, inertia), a wrench sample judged
+    between them: each settled sample gets the load and widening of the payload in force
+    at its stamp, as a twin carrying that payload from the start gives them.
+    """
+    steps = (RigidBody(HEAVY.mass, np.zeros(3), np.zeros((3, 3))),
+             RigidBody(HEAVY.mass, HEAVY.com, np.zeros((3, 3))), HEAVY)
+    keyed = [(event[1], event) for event in SimulatedCell(
+        _robot('six_dof_arm'), _fast(6), config=CellConfig(seed=4),
+        payloads=[(GRASP, HEAVY)]).run(t_end=GRASP + 0.05, t_start=0.001)]
+    keyed += [(GRASP + 0.001 * k + 1e-9, ('payload', step)) for k, step in enumerate(steps)]
+    events = [event for _, event in sorted(keyed, key=lambda entry: entry[0])]
+
+    def judged(carried):
+        dynamics = _robot('six_dof_arm')
+        if carried is not None:
+            dynamics.set_payload(carried)
+        pipeline = Pipeline(dynamics, PipelineConfig())
+        settled, changes = {}, []
+        pipeline.settled.listener = lambda stamp, row, widening: settled.setdefault(
+            stamp, (row, widening))
+        for event in events:
+            if event[0] == 'payload':
+                changes.append(pipeline._last_stamp)
+                if carried is None:
+                    pipeline.set_payload(event[1])
+            elif event[0] == 'joint_state':
+                pipeline.add_joint_state(*event[1:])
+            else:
+                pipeline.process(event[1], event[2])
+        return settled, changes
+
+    ours, changes = judged(None)
+    assert changes[0] < changes[1] < changes[2]
+    edges = (-math.inf, *changes, math.inf)
+    checked = 0
+    for k, carried in enumerate((RigidBody(0.0, np.zeros(3), np.zeros((3, 3))), *steps)):
+        twin, _ = judged(carried)
+        stamps = [stamp for stamp in ours if edges[k] < stamp <= edges[k + 1]]
+        assert stamps
+        for stamp in stamps:
+            _close(ours[stamp][0], twin[stamp][0], 100.0)
+            _close(ours[stamp][1], twin[stamp][1], 10.0)
+        checked += len(stamps)
+    assert checked == len(ours)
+
+
+def test_the_predictor_asked_across_the_change_answers_with_each_stamps_payload():
+    """Asked directly, at stamps before and after the change: each side's twin's answer."""
+    events = _grasp_events(_robot('six_dof_arm'), 0.04)
+    events = events[:events.index(('payload',)) + 1]
+    predictors = {}
+    for carried in ('told', 'always', 'never'):
+        dynamics = _robot('six_dof_arm')
+        if carried == 'always':
+            dynamics.set_payload(HEAVY)
+        pipeline = Pipeline(dynamics, PipelineConfig())
+        for event in events:
+            if event[0] == 'joint_state':
+                pipeline.add_joint_state(*event[1:])
+            elif event[0] == 'wrench':
+                pipeline.process(event[1], event[2])
+            elif carried == 'told':
+                changed = pipeline._last_stamp
+                pipeline.set_payload(HEAVY)
+        predictors[carried] = pipeline.predictor
+    stamps = np.linspace(changed - 0.02, changed + 0.03, 101)
+    told = predictors['told']
+    reasons, loads, widenings = told.immediate_many(stamps)
+    assert not any(reasons)
+    for stamp, load, widening in zip(stamps, loads, widenings):
+        one = told.immediate(stamp)
+        np.testing.assert_array_equal(load, one[0])
+        np.testing.assert_array_equal(widening, one[1])
+        twin = predictors['always' if stamp > changed else 'never'].immediate(stamp)
+        _close(load, twin[0], 100.0)
+        _close(widening, twin[1], 10.0)
+    assert (stamps <= changed).sum() > 20 and (stamps > changed).sum() > 20

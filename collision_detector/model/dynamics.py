@@ -204,6 +204,21 @@ class RobotDynamics:
             accel = accel @ self._selection
         return self._base_load + np.dot(transform, np.dot(variation, dq) - self._weight), accel
 
+    def load_terms_carrying(self, payload: RigidBody, q: np.ndarray, dq: np.ndarray
+                            ) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        :meth:`load_terms` as with ``payload`` carried instead; the current one is kept.
+
+        The very numbers an instance carrying ``payload`` gives (e.g. the q̈ sensitivity with
+        the payload before a change, for samples measured with it).
+        """
+        current = self.payload
+        self.set_payload(payload)
+        try:
+            return self.load_terms(q, dq)
+        finally:
+            self.set_payload(current)
+
     def sensor_wrench_and_payload_map(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
                                       ) -> Tuple[np.ndarray, np.ndarray]:
         """
