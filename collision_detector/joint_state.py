@@ -677,11 +677,22 @@ class JointStateBuffer:
         self._order_cache: Tuple[Tuple[str, ...], Optional[np.ndarray]] = ((), None)
 
     def reset(self):
-        """Forget every sample (e.g. simulated time jumped back)."""
+        """
+        Forget every sample (e.g. simulated time jumped back) and what was derived from them.
+
+        The fits' caches too: the windows are then derived from the new stream's own rate
+        and noise, as a new buffer derives them, not taken from the old stream's choice
+        for the same rounded key (a reset buffer answers exactly as a new one).
+        """
         self._positions.clear()
         self._velocities.clear()
         self._causal = None
+        self._causal_memo = None
         self._windows = None
+        self._windows_cache.clear()
+        self._weights_cache.clear()
+        self._grid_cache.clear()
+        self._grid_period = 0.0
         self._velocity_total = 0
         self._derived_at = 0
         self.version += 1

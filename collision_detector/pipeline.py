@@ -69,6 +69,16 @@ class PipelineConfig:
         reset the buffers; fewer are strays (a second publisher, a bag played on the
         side), each refused as a fault. Ten: 10 ms at 1 kHz, a delay a loop's restart
         does not notice, far more strays in a row than a second source interleaves.
+    joint_jump_back_samples : int
+        The same for joint states: consecutive ones (none stored between) stamped more
+        than ``joint_state.timeout`` before the newest buffered one that mean time jumped
+        back; fewer are strays, each refused (not stored, the buffers untouched). Five,
+        fewer than the wrenches' ten, for a stream at a tenth to a half of their rate:
+        10 ms at 500 Hz, 50 ms at 100 Hz, about half the warm-up that follows the reset
+        anyway (the simulated cell's: 18 ms at 500 Hz, 90 ms at 100 Hz), and the wrenches
+        of the new timeline, refused meanwhile, reset at their tenth if that comes first.
+        A stray source interleaved with the real stream brings one in a row while no
+        faster than it, five only beyond four times its rate.
     batched_from : int
         :meth:`Pipeline.process_batch` judges runs of at least this many samples in numpy,
         shorter ones one by one through :meth:`Pipeline.process`. Five: below, a batch's
@@ -87,6 +97,7 @@ class PipelineConfig:
     tare_samples: int = 100
     max_pending: int = 200
     jump_back_samples: int = 10
+    joint_jump_back_samples: int = 5
     batched_from: int = 5
 
 
@@ -372,6 +383,10 @@ class Pipeline:
         self.bias = np.array(config.bias, dtype=float)
         self._last_stamp = -math.inf
         self._jumped_back = 0  # consecutive wrench samples stamped far before the last
+        self._joints_jumped_back = 0  # consecutive joint states stamped far before the newest
+        # s; the newest joint state that a reset by the wrenches' count forgot, until a joint
+        # state is stored again (None: no such reset pending).
+        self._looped_from: Optional[float] = None
         self._tare_since = -math.inf  # s; a tare takes the samples stamped after this
         # Samples settled by joint states alone while a tare runs, for the next wrench's turn.
         self._settled_for_tare: deque = deque(maxlen=config.max_pending)
@@ -421,7 +436,8 @@ class Pipeline:
         self._settled_for_tare.clear()
         self.jerk_check.restart()
         self._last_stamp = -math.inf
-        self._jumped_back = 0
+        self._jumped_back = self._joints_jumped_back = 0
+        self._looped_from = None
 
     def distrust_joint_states(self):
         """
@@ -445,7 +461,8 @@ class Pipeline:
         A reset (time jumping back) needs a sample stamped more than the joint states'
         timeout before the last one judged; the samples judged on the way count with their
         stamps (an upper bound on the last one judged: a sample the pipeline refuses does
-        not move it).
+        not move it). The joint states' own rule resets only in :meth:`add_joint_state`,
+        a call between two runs, never within one.
         """
         timeout = self.config.joint_state.timeout
         latest = self._last_stamp
@@ -461,18 +478,48 @@ class Pipeline:
 
     def add_joint_state(self, stamp: float, names: Sequence[str], positions: Sequence[float],
                         velocities: Sequence[float] = ()) -> Optional[str]:
-        """Store a joint state (s, names, rad, rad/s); returns what was wrong, if anything."""
+        """
+        Store a joint state (s, names, rad, rad/s); returns what was wrong, if anything.
+
+        One stamped more than ``joint_state.timeout`` before the newest buffered one is a
+        stray (a second publisher on another clock, a stale message sent again), refused
+        with the buffers and the collision state untouched, until
+        ``joint_jump_back_samples`` of them come in a row, none stored between: then time
+        itself jumped back, and the pipeline resets and stores it. When the wrenches' count
+        found the loop first, the new timeline's joint states are stored at once; until one
+        is, those stamped after the newest one the reset forgot, by up to the timeout, are
+        the old timeline's last ones, still on their way: refused, not stored into the
+        emptied buffers (the new timeline's would then look like a second jump back). Up to
+        the timeout only: should the wrenches alone have jumped, the joint states' own
+        timeline is taken again after it.
+        """
         predictor = self.predictor
         problem = None
-        stamp = stamp - self.config.joint_state.delay  # into the wrenches' clock
-        # Only a message that would be stored counts as time jumping back: a stray one
-        # (unstamped, another driver's joints) is rejected without wiping the state.
-        if (math.isfinite(stamp) and stamp > 0.0
-                and self._time_jumped_back(stamp, predictor.latest_stamp)
+        config = self.config.joint_state
+        stamp = stamp - config.delay  # into the wrenches' clock
+        latest = predictor.latest_stamp
+        looped_from = self._looped_from
+        if (looped_from is not None and looped_from < stamp <= looped_from + config.timeout
                 and predictor.rejects(names, positions) is None):
-            self.reset()
+            return (f'joint state stamp {stamp:.6f} s follows {looped_from:.6f} s, the newest '
+                    "before the wrenches jumped back: the old timeline's; sample dropped")
+        # Only a message that would be stored counts as time jumping back: a stray one
+        # (unstamped, another driver's joints) is rejected as it is, not counted.
+        if (math.isfinite(stamp) and stamp > 0.0 and self._time_jumped_back(stamp, latest)
+                and predictor.rejects(names, positions) is None):
+            self._joints_jumped_back += 1
+            count = self.config.joint_jump_back_samples
+            if self._joints_jumped_back < count:
+                return (f'joint state stamp {stamp:.6f} s is {latest - stamp:.3f} s before '
+                        f'the newest ({self._joints_jumped_back} in a row; {count} mean time '
+                        'jumped back); sample dropped')
+            self.reset()  # simulated time looped (a bag replayed): start over
             problem = 'joint state time jumped back; buffers reset'
+        version = predictor.version
         stored = predictor.add(stamp, names, positions, velocities)
+        if predictor.version != version:  # stored: the row of strays, if any, has ended
+            self._joints_jumped_back = 0
+            self._looped_from = None
         self.jerk_check.update(predictor)
         return stored or problem
 
@@ -715,7 +762,11 @@ class Pipeline:
         Say what is wrong with a valid reading's stamp, if anything; reset on a time loop.
 
         A stamp far before the last one judged is a stray until ``jump_back_samples`` of
-        them come in a row (or the joint states jumped back too, which resets at once).
+        them come in a row, or until the joint states' own count
+        (:meth:`add_joint_state`) finds that time jumped back first: that reset forgets
+        the last stamp judged, so the wrenches of the new timeline are taken at once (the
+        old timeline's last ones, still on their way, then find the joint states more
+        than the timeout before them: unknown, unjudged). Either reset clears both counts.
         """
         last = self._last_stamp
         if not self._time_jumped_back(stamp, last):
@@ -725,7 +776,9 @@ class Pipeline:
             return None
         self._jumped_back += 1
         if self._jumped_back >= self.config.jump_back_samples:
+            looped_from = self.predictor.latest_stamp
             self.reset()  # simulated time looped (a bag replayed): start over
+            self._looped_from = looped_from
             return None
         return (f'wrench stamp {stamp:.6f} s is {last - stamp:.3f} s before the last '
                 f'({self._jumped_back} in a row; {self.config.jump_back_samples} mean time '

@@ -177,7 +177,8 @@ def _state(pipeline):
     """Return what of a pipeline's state later samples depend on, as comparable text."""
     detector, settled, predictor = pipeline.detector, pipeline.settled, pipeline.predictor
     return repr((
-        pipeline._last_stamp, pipeline._jumped_back, pipeline.bias.tobytes(),
+        pipeline._last_stamp, pipeline._jumped_back, pipeline._joints_jumped_back,
+        pipeline._looped_from, pipeline.bias.tobytes(),
         len(pipeline._settled_for_tare), pipeline.tare.running, detector.active,
         vars(detector._immediate), vars(detector._settled),
         [stamp for stamp, _ in settled._pending], settled.calm, settled._localizing,
@@ -349,6 +350,27 @@ def test_time_looping_back_and_a_gap_in_the_joint_states_give_the_same_results()
     assert sum('(1 in a row' in fault for fault in faults) >= 24
     assert any('(9 in a row' in fault for fault in faults)
     assert any('older than the wrench' in fault for fault in faults)
+
+
+def test_far_past_joint_states_and_a_loop_they_lead_give_the_same_results():
+    # A stale joint state of 0.1 s ago after every 10th (refused, nothing changed), then
+    # the recording played again with its joint states delivered ahead of the wrenches:
+    # the joint states' count finds the loop, the new timeline's wrenches taken at once.
+    events = _stream('paper', 0.5, lag=0.02)
+    joints = [i for i, event in enumerate(events) if event[0] == 'joint_state']
+    strayed = []
+    for i, event in enumerate(events):
+        strayed.append(event)
+        if event[0] == 'joint_state' and event[1] > 0.1 and joints.index(i) % 10 == 0:
+            strayed.append(next(events[k] for k in joints if events[k][1] >= event[1] - 0.1))
+    looped = strayed + _stream('paper', 0.4, lag=0.02)
+    sequential = Pipeline(_dynamics('paper'), _config('paper'))
+    problems = [answer for kind, answer in _sequential(sequential, looped)
+                if kind == 'joint_state' and answer]
+    assert sum('(1 in a row' in problem for problem in problems) >= 20
+    assert 'joint state time jumped back; buffers reset' in problems
+    results = _check('paper', looped, _config('paper'))
+    assert not any(result.fault and 'before the last' in result.fault for result in results)
 
 
 @pytest.mark.parametrize('robot', ('paper', 'six_dof'))

@@ -8,10 +8,15 @@ The core's failure behaviour under real timing, without ROS: each case injects o
   stamp is judged like any other (a repeat is refused);
 * one wrench stamped far in the past is a stray, refused without a reset; only a sustained
   jump back resets the buffers;
+* so is a joint state: a lone one, or a stray source interleaved with the real stream, is
+  refused and changes nothing (the judgement bit for bit that of a twin that never saw
+  it); a real time loop, whichever stream jumps first, resets once, and the new timeline
+  is judged as a fresh pipeline fed only the new timeline from the reset judges it;
 * the localizer sees each frame at the pose of its own stamp, not the nearest joint
   state's; the projection method says when two frames do not fix the point.
 
-Oracles: the robot's exact load from RobotDynamics at the analytic trajectory's q, q̇, q̈;
+Oracles: a twin pipeline fed the same stream without the strays, a fresh pipeline; the
+robot's exact load from RobotDynamics at the analytic trajectory's q, q̇, q̈;
 the poses from forward kinematics at the exact q of each stamp; contacts added as
 [F, P × F] at a known point.
 """
@@ -21,8 +26,11 @@ import math
 from collision_detector.detection import DetectionConfig
 from collision_detector.localization import LocalizationConfig
 from collision_detector.localization import ProjectionLocalizer
+from collision_detector.pipeline import Pipeline, PipelineConfig
+from collision_detector.sim.cell import CellConfig
 import numpy as np
 import pytest
+import test_batch as tb
 import test_pipeline as tp
 
 OFFSET = np.array([0.3, -0.2, 0.15, 0.02, -0.015, 0.01])  # N and N m, a sensor's offset
@@ -228,6 +236,198 @@ def test_a_sustained_jump_back_of_the_wrenches_resets(paper_params):
     # The joint states follow onto the new timeline, and the samples are judged again.
     after = tp._run(pipeline, dynamics, motion, restart + 0.01, restart + 0.2)
     assert not any(r.collision for r in after[-50:])
+
+
+def _replay(pipeline, events):
+    """
+    Feed the cell's ``events`` one by one; return each one's answers and the resets.
+
+    The answers as :func:`test_batch._apply` gives them, a wrench's as
+    ``[('wrench', result)]``; the resets as the indices of the events that made them.
+    A wrench that resets must have been foreseen by :meth:`Pipeline.could_reset`.
+    """
+    calls = []
+    reset = pipeline.reset
+
+    def counted():
+        calls.append(None)
+        reset()
+
+    pipeline.reset = counted
+    answers, resets = [], []
+    for i, event in enumerate(events):
+        before = len(calls)
+        if event[0] == 'wrench':
+            foreseen = pipeline.could_reset([event[1]])
+            answers.append([('wrench', pipeline.process(event[1], event[2], event[3]))])
+            assert foreseen or len(calls) == before, 'a reset could_reset did not foresee'
+        else:
+            answers.append(tb._apply(pipeline, event))
+        if len(calls) > before:
+            resets.append(i)
+    return answers, resets
+
+
+def _results(answers):
+    return [answer[0][1] for answer in answers if answer[0][0] == 'wrench']
+
+
+def _assert_judged(results, start):
+    """Assert the simulated push (8 N from 0.25 s for 0.2 s) flagged, free motion not."""
+    free = [r for r in results if start < r.stamp < 0.25]
+    pushed = [r for r in results if 0.26 < r.stamp < 0.44]
+    assert free and all(r.fault is None and not r.collision for r in free)
+    assert pushed and all(r.collision and r.compensated is not None for r in pushed)
+
+
+@pytest.mark.parametrize('at', (0.23, 0.3))  # s: in free motion, during the push
+def test_one_joint_state_stamped_far_in_the_past_is_refused_and_changes_nothing(at):
+    events = tb._stream('paper', 0.6)
+    joints = [i for i, event in enumerate(events) if event[0] == 'joint_state']
+    i = next(i for i in joints if events[i][1] > at)
+    # The driver sends a message of 0.2 s ago again (a reconnect, a latched message).
+    stale = next(events[k] for k in joints if events[k][1] >= events[i][1] - 0.2)
+    strayed = events[:i + 1] + [stale] + events[i + 1:]
+    twin, twin_resets = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), events)
+    pipeline = Pipeline(tb._dynamics('paper'), tb._config('paper'))
+    ours, resets = _replay(pipeline, strayed)
+    assert resets == [] and twin_resets == []
+    (kind, problem), settled = ours[i + 1]
+    assert kind == 'joint_state' and 'before the newest (1 in a row' in problem, problem
+    assert 'sample dropped' in problem and settled == ('settle', ())
+    # Every answer before and after it is the twin's, bit for bit.
+    tb._assert_same(ours[:i + 1] + ours[i + 2:], twin)
+    _assert_judged(_results(twin), 0.05)
+
+
+@pytest.mark.parametrize('every, back, burst', [
+    (10, 0.2, 1),  # every 10th joint state followed by one of 0.2 s ago
+    (50, 0.5, 1),  # a bag played on the side, half a second late: a 10 Hz stray source
+    (25, 0.3, PipelineConfig().joint_jump_back_samples - 1),  # bursts: one short of a loop
+])
+def test_far_past_joint_states_interleaved_with_the_stream_never_reset(every, back, burst):
+    events = tb._stream('paper', 2.0)
+    joints = [i for i, event in enumerate(events) if event[0] == 'joint_state']
+    strayed, strays = [], 0
+    for i, event in enumerate(events):
+        strayed.append(event)
+        if event[0] == 'joint_state' and event[1] > back and joints.index(i) % every == 0:
+            earlier = [events[k] for k in joints if events[k][1] >= event[1] - back][:burst]
+            strayed += earlier
+            strays += len(earlier)
+    twin, _ = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), events)
+    ours, resets = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), strayed)
+    assert resets == [], f'{len(resets)} resets'
+    problems = [answer[0][1] for answer in ours if answer[0][0] == 'joint_state']
+    refused = [problem for problem in problems if problem and 'before the newest' in problem]
+    assert len(refused) == strays >= 10, 'a stray not reported'
+    assert any(f'({burst} in a row' in problem for problem in refused)
+    # No sample unknown after the warm-up, each judged as the twin judges it.
+    results = _results(ours)
+    assert not [r for r in results if r.stamp > 0.05 and r.compensated is None]
+    tb._assert_same(results, _results(twin))
+    _assert_judged(results, 0.05)
+
+
+def _played_twice(lag, rate, first=0.35, second=0.6):
+    """
+    Return the cell's recording played for ``first`` s, then again from its start.
+
+    The events as they are delivered (joint states at ``rate`` Hz, ``lag`` s before the
+    wrenches of their stamp; the second play ``first`` s after the first), and for each
+    event its play (0 or 1).
+    """
+    keyed = []
+    for play, length in enumerate((first, second)):
+        for event in tb._stream('paper', length, CellConfig(joint_state_rate=rate), lag=lag):
+            delivered = event[1] - lag if event[0] == 'joint_state' else event[1]
+            keyed.append((play * first + delivered, len(keyed), play, event))
+    keyed.sort(key=lambda entry: entry[:2])
+    return [entry[3] for entry in keyed], [entry[2] for entry in keyed]
+
+
+@pytest.mark.parametrize('lag, rate', [  # s, joint states delivered that early; Hz
+    (0.02, 500.0),  # the joint states jump back first
+    (0.0, 500.0),  # at once: the wrenches' tenth comes before the fifth joint state
+    (-0.02, 500.0),  # the wrenches first, the old timeline's last joint states after it
+    (-0.02, 100.0),
+])
+def test_a_time_loop_resets_once_and_the_new_timeline_is_judged_as_a_fresh_pipeline(
+        lag, rate):
+    # The recording played again from its start while a push is active.
+    events, plays = _played_twice(lag, rate)
+    config = tb._config('paper')
+    ours, resets = _replay(Pipeline(tb._dynamics('paper'), config), events)
+    assert len(resets) == 1, resets
+    at = resets[0]
+    looped = plays.index(1)
+    assert _results(ours[:looped])[-1].collision
+    # Found by the first count to fill: the fifth joint state or the tenth wrench of the
+    # second play (its first joint state, stamped 0, is no valid time).
+    joints = [k for k in range(looped, len(events)) if plays[k] == 1
+              and events[k][0] == 'joint_state' and events[k][1] > 0.0]
+    wrenches = [k for k in range(looped, len(events))
+                if plays[k] == 1 and events[k][0] == 'wrench']
+    assert at == min(joints[config.joint_jump_back_samples - 1],
+                     wrenches[config.jump_back_samples - 1])
+    # Before it, the first play is judged as if the second had not begun (its samples
+    # refused, unknown: unsafe; its joint states refused), ...
+    first = [k for k in range(at) if plays[k] == 0]
+    alone, _ = _replay(Pipeline(tb._dynamics('paper'), config),
+                       [event for event, play in zip(events, plays) if play == 0])
+    tb._assert_same([ours[k] for k in first], alone[:len(first)])
+    early = [ours[k] for k in range(looped, at) if plays[k] == 1]
+    assert all(r.collision and r.compensated is None for r in _results(early))
+    problems = [answer[0][1] for answer in early if answer[0][0] == 'joint_state']
+    assert all(problem is None or 'before the newest' in problem or 'stamp 0.0 is not' in problem
+               for problem in problems)
+    # ... after it, the first play's last samples on their way are unknown, its last joint
+    # states refused, ...
+    late = [ours[k] for k in range(at + 1, len(events)) if plays[k] == 0]
+    assert all(r.collision and r.compensated is None for r in _results(late))
+    assert all("the old timeline's" in answer[0][1] for answer in late
+               if answer[0][0] == 'joint_state')
+    # ... and the second play is judged as by a fresh pipeline fed it from there: the other
+    # stream's new timeline taken at once, nothing judged against the old one.
+    second = [k for k in range(at, len(events)) if plays[k] == 1]
+    fresh, fresh_resets = _replay(Pipeline(tb._dynamics('paper'), config),
+                                  [events[k] for k in second])
+    assert fresh_resets == []
+    if events[at][0] == 'joint_state':
+        assert ours[at][0] == ('joint_state', 'joint state time jumped back; buffers reset')
+        tb._assert_same(ours[at][1:], fresh[0][1:])
+    else:
+        tb._assert_same(ours[at], fresh[0])
+    tb._assert_same([ours[k] for k in second[1:]], fresh[1:])
+    _assert_judged(_results(fresh), 0.15)  # past the warm-up (100 ms at 100 Hz)
+
+
+def test_when_the_wrenches_alone_jump_back_the_joint_states_wait_a_timeout_at_most():
+    # Ten wrenches of 0.1 s ago in a row (the sensor's driver restarted on an old clock,
+    # then caught up): the wrenches' count resets. The joint states never jumped: those
+    # up to the timeout after the newest one forgotten are refused as the old timeline's
+    # last, then the stream is taken again, judged as by a fresh pipeline from there.
+    events = tb._stream('paper', 0.6)
+    at = next(i for i, event in enumerate(events) if event[0] == 'wrench' and event[1] > 0.12)
+    early = [event for event in events
+             if event[0] == 'wrench' and event[1] >= events[at][1] - 0.1][:10]
+    jumped = events[:at] + early + events[at:]
+    config = tb._config('paper')
+    ours, resets = _replay(Pipeline(tb._dynamics('paper'), config), jumped)
+    assert resets == [at + 9]
+    forgotten = max(event[1] for event in events[:at] if event[0] == 'joint_state')
+    refused = [k for k in range(at + 10, len(jumped)) if jumped[k][0] == 'joint_state'
+               and ours[k][0][1] is not None]
+    assert refused and all("the old timeline's" in ours[k][0][1] for k in refused)
+    assert all(forgotten < jumped[k][1] <= forgotten + config.joint_state.timeout
+               for k in refused)
+    taken = refused[-1] + 1
+    while jumped[taken][0] != 'joint_state':
+        taken += 1
+    assert all(r.collision for r in _results(ours[at:taken]))
+    fresh, _ = _replay(Pipeline(tb._dynamics('paper'), config), jumped[taken:])
+    tb._assert_same(ours[taken:], fresh)
+    _assert_judged(_results(fresh), jumped[taken][1] + 0.03)
 
 
 # -- localization -------------------------------------------------------------------------
