@@ -10,7 +10,8 @@ Each case runs three processes (``bench/dds_publisher.py``), all with
   or the contract relay (what any node meeting the contract must do, without computation:
   both inputs taken as the detector takes them, one Bool and one WrenchStamped out per
   wrench, serialized as the detector does, waiting as the detector waits); or, at 1 kHz,
-  the detector with its core stubbed (its own cost without the judgement);
+  the detector with its core stubbed (its own cost without the judgement) and the detector
+  pinned to one CPU (``taskset -c``: all its threads on one core);
 - the cell's driver: ``wrench`` at the case's rate and ``joint_states`` at 500 Hz, computed
   first, then published on the wall clock with the wall clock as header stamps; in the
   "pushes" cases with pushes of 20, 5 and 1 N in turn during the measurement;
@@ -26,6 +27,7 @@ import json
 import os
 from pathlib import Path
 import pstats
+import shutil
 import signal
 import subprocess
 import sys
@@ -48,7 +50,7 @@ RELAY_TOPIC = '/relay/out'
 CONTRACT_TOPICS = ('/contract_relay/compensated_wrench', '/contract_relay/collision')
 LABELS = {'node': 'node (this tree)', 'baseline': "node (today's code)",
           'relay': 'minimal rclpy relay', 'contract': 'contract relay',
-          'framework': 'node, core stubbed'}
+          'framework': 'node, core stubbed', 'pinned': 'node pinned to one CPU'}
 STOP_TIMEOUT = 5.0
 ONSET_WINDOW = 0.1e9  # ns after a push's release within which its flag still counts
 MAGNITUDES = (20.0, 5.0, 1.0)
@@ -158,6 +160,12 @@ def _case(kind: str, rate: int, pushes: bool, plan: dict, domain: int, work: Pat
     elif kind == 'framework':
         command = [py, '-m', 'bench.dds_publisher', 'framework', '--params',
                    str(root / 'config' / 'paper_robot.yaml')]
+        stamped, count = NODE_TOPICS
+    elif kind == 'pinned':
+        # The last CPU this process may use: the first is where the kernel's and the
+        # benchmark's other work tends to go.
+        command = (['taskset', '-c', str(max(os.sched_getaffinity(0)))]
+                   + _node_command(root, profile))
         stamped, count = NODE_TOPICS
     else:
         command = _node_command(root, profile)
@@ -549,6 +557,8 @@ def run(out, figures, facts: dict, quick: bool = False, baseline: Optional[dict]
                 results.append(case('contract', rate))
                 if rate == 1000:
                     results.append(case('framework', rate))
+                    if shutil.which('taskset'):
+                        results.append(case('pinned', rate))
         if plan['profile']:
             path = work / 'node.prof'
             profile_result = case('node', plan['profile'], profile=path)
@@ -697,25 +707,31 @@ def _floors_md(results, headline) -> str:
           'traffic alone. "core stubbed" (1 kHz): the detector node itself with a stub for '
           'its core (every sample free, settled at once, joint states ignored), so that '
           'node − core stubbed is what the judgement costs inside the node, and core '
-          'stubbed − contract relay what the node costs of its own.\n']
+          'stubbed − contract relay what the node costs of its own. "pinned" (1 kHz): the '
+          'detector with all its threads on one CPU (`taskset -c`, as a real-time deployment '
+          'places a node): they never migrate between the cores.\n']
     rows = []
     for rate in sorted({r['rate'] for r in results if r['kind'] == 'contract'}):
         contract = _find(results, 'contract', rate, False)
         node = _find(results, 'node', rate, False)
         relay = _find(results, 'relay', rate, False)
         stubbed = _find(results, 'framework', rate, False)
+        pinned = _find(results, 'pinned', rate, False)
         rows.append([f'{rate / 1e3:g} kHz', common.fmt(contract['cpu'], 0),
                      common.fmt(contract['cpu_main'], 0), common.fmt(contract['dropped'], 1),
                      common.fmt(contract['latency_median'], 2),
                      common.fmt(stubbed['cpu'], 0) if stubbed else '–',
                      common.fmt(node['cpu'], 0) if node else '–',
                      common.fmt(node['dropped'], 1) if node else '–',
+                     common.fmt(pinned['cpu'], 0) if pinned else '–',
+                     common.fmt(pinned['flag_latency_median'], 2) if pinned else '–',
                      common.fmt(relay['cpu'], 0) if relay else '–'])
     if rows:
         md.append(common.md_table(
             ['wrench rate', 'contract relay CPU (%)', 'its main thread (%)', 'dropped (%)',
              'latency median (ms)', 'node, core stubbed CPU (%)', 'node CPU (%)',
-             'node dropped (%)', 'minimal relay CPU (%)'], rows) + '\n')
+             'node dropped (%)', 'node pinned to one CPU: CPU (%)',
+             'its ~/collision latency median (ms)', 'minimal relay CPU (%)'], rows) + '\n')
     floors = headline.get('onset_floors', {})
     if not floors:
         return '\n'.join(md)
@@ -871,7 +887,8 @@ def _markdown(results, profile_result, stats, plan, settings, seconds, headline,
           "calls; the rest is the middleware's own threads).\n",
           _cpu_table(results) + '\n',
           '### Every case\n']
-    order = {'baseline': 0, 'node': 1, 'framework': 2, 'contract': 3, 'relay': 4}
+    order = {'baseline': 0, 'node': 1, 'pinned': 2, 'framework': 3, 'contract': 4,
+             'relay': 5}
     rows = [_row(r) for r in sorted(
         results, key=lambda r: (r['rate'], r['pushes'], order[r['kind']]))]
     md.append(common.md_table(
