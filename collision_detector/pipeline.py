@@ -78,7 +78,9 @@ class PipelineConfig:
         anyway (the simulated cell's: 18 ms at 500 Hz, 90 ms at 100 Hz), and the wrenches
         of the new timeline, refused meanwhile, reset at their tenth if that comes first.
         A stray source interleaved with the real stream brings one in a row while no
-        faster than it, five only beyond four times its rate.
+        faster than it, five only beyond four times its rate. A joint state stamped more
+        than the timeout after the newest buffered one and after the last wrench taken
+        is held instead (see :meth:`Pipeline.add_joint_state`).
     batched_from : int
         :meth:`Pipeline.process_batch` judges runs of at least this many samples in numpy,
         shorter ones one by one through :meth:`Pipeline.process`. Five: below, a batch's
@@ -387,6 +389,13 @@ class Pipeline:
         # s; the newest joint state that a reset by the wrenches' count forgot, until a joint
         # state is stored again (None: no such reset pending).
         self._looped_from: Optional[float] = None
+        # (stamp s, names, positions, velocities) of a joint state stamped far ahead of the
+        # newest buffered one and of the wrenches, held until the next one (None: none held).
+        self._held: Optional[tuple] = None
+        self._wrench_clock = -math.inf  # s; stamp of the last wrench sample taken
+        # (s, s) the last forward jump of the wrench stamps by more than the timeout: from
+        # the stamp before it to the one after it (None: none since the last reset).
+        self._wrench_jump: Optional[Tuple[float, float]] = None
         self._tare_since = -math.inf  # s; a tare takes the samples stamped after this
         # Samples settled by joint states alone while a tare runs, for the next wrench's turn.
         self._settled_for_tare: deque = deque(maxlen=config.max_pending)
@@ -437,7 +446,8 @@ class Pipeline:
         self.jerk_check.restart()
         self._last_stamp = -math.inf
         self._jumped_back = self._joints_jumped_back = 0
-        self._looped_from = None
+        self._looped_from = self._held = self._wrench_jump = None
+        self._wrench_clock = -math.inf
 
     def distrust_joint_states(self):
         """
@@ -448,6 +458,7 @@ class Pipeline:
         """
         self.predictor.reset()
         self.jerk_check.restart()
+        self._held = None
 
     @property
     def collision(self) -> bool:
@@ -461,8 +472,8 @@ class Pipeline:
         A reset (time jumping back) needs a sample stamped more than the joint states'
         timeout before the last one judged; the samples judged on the way count with their
         stamps (an upper bound on the last one judged: a sample the pipeline refuses does
-        not move it). The joint states' own rule resets only in :meth:`add_joint_state`,
-        a call between two runs, never within one.
+        not move it). The joint states' own rules (time jumping back or forward) reset only
+        in :meth:`add_joint_state`, a call between two runs, never within one.
         """
         timeout = self.config.joint_state.timeout
         latest = self._last_stamp
@@ -492,18 +503,56 @@ class Pipeline:
         emptied buffers (the new timeline's would then look like a second jump back). Up to
         the timeout only: should the wrenches alone have jumped, the joint states' own
         timeline is taken again after it.
+
+        One stamped more than the timeout after the newest buffered one and after the last
+        wrench sample taken is held, not stored: stored, it would make every joint state of
+        the real stream look far in the past (refused, then a reset) and the wrenches before
+        it be judged towards its state. The next joint state decides: stamped after it by up
+        to the timeout, it confirms that time jumped forward ahead of the wrenches (a bag
+        skipped ahead, both streams stopped and resumed): the pipeline resets, as the
+        joint states before it cannot bridge the jump, and stores both in order (one
+        joint-state period later than at once); any other shows it was a stray, refused,
+        the buffers untouched. A stream resuming after a gap while the wrenches went on (they
+        were unknown meanwhile, the joint states too old) is near the wrenches' clock:
+        stored at once and judged across the gap as before, unless the wrenches jumped over
+        the same gap (time skipped forward for both, the wrench first): then it resets. A
+        stream leading the wrenches by more than the timeout that resumes after a gap is
+        held and confirmed too: it resets (unknown through the warm-up, never judged across
+        the gap). Two strays in a row, the second continuing the first (a stray source
+        faster than the robot's), would be taken as a jump forward.
         """
+        stamp = stamp - self.config.joint_state.delay  # into the wrenches' clock
+        held = self._held
+        if (held is None or not math.isfinite(stamp) or stamp <= 0.0
+                or self.predictor.rejects(names, positions) is not None):
+            return self._add_joint_state(stamp, names, positions, velocities)
+        self._held = None
+        if held[0] < stamp <= held[0] + self.config.joint_state.timeout:
+            self.reset()  # time jumped forward: the joint states before it bridge nothing
+            problems = ('joint state time jumped forward; buffers reset',
+                        self._store(*held), self._add_joint_state(stamp, names, positions,
+                                                                  velocities))
+        else:
+            latest = self.predictor.latest_stamp
+            problems = (f'joint state stamp {held[0]:.6f} s, {held[0] - latest:.3f} s after '
+                        'the newest, is not followed by one continuing from it: a stray; '
+                        'sample dropped',
+                        self._add_joint_state(stamp, names, positions, velocities))
+        return '; '.join(problem for problem in problems if problem is not None)
+
+    def _add_joint_state(self, stamp: float, names: Sequence[str], positions: Sequence[float],
+                         velocities: Sequence[float]) -> Optional[str]:
+        """:meth:`add_joint_state` for a stamp in the wrenches' clock, none held."""
         predictor = self.predictor
         problem = None
-        config = self.config.joint_state
-        stamp = stamp - config.delay  # into the wrenches' clock
+        timeout = self.config.joint_state.timeout
         latest = predictor.latest_stamp
         looped_from = self._looped_from
-        if (looped_from is not None and looped_from < stamp <= looped_from + config.timeout
+        if (looped_from is not None and looped_from < stamp <= looped_from + timeout
                 and predictor.rejects(names, positions) is None):
             return (f'joint state stamp {stamp:.6f} s follows {looped_from:.6f} s, the newest '
                     "before the wrenches jumped back: the old timeline's; sample dropped")
-        # Only a message that would be stored counts as time jumping back: a stray one
+        # Only a message that would be stored counts as time jumping: a stray one
         # (unstamped, another driver's joints) is rejected as it is, not counted.
         if (math.isfinite(stamp) and stamp > 0.0 and self._time_jumped_back(stamp, latest)
                 and predictor.rejects(names, positions) is None):
@@ -515,13 +564,38 @@ class Pipeline:
                         'jumped back); sample dropped')
             self.reset()  # simulated time looped (a bag replayed): start over
             problem = 'joint state time jumped back; buffers reset'
+        elif (stamp - latest > timeout and math.isfinite(stamp) and latest != -math.inf
+              and predictor.rejects(names, positions) is None):
+            if stamp - self._wrench_clock > timeout:
+                self._held = (stamp, tuple(names), tuple(positions), tuple(velocities))
+                return (f'joint state stamp {stamp:.6f} s is {stamp - latest:.3f} s after the '
+                        'newest, over the timeout after the last wrench too: held until the '
+                        'next one confirms it')
+            jump = self._wrench_jump
+            if jump is not None and jump[0] <= latest + timeout and jump[1] >= stamp - timeout:
+                # The wrenches jumped over the same gap: time skipped forward for both.
+                self.reset()
+                problem = 'joint state time jumped forward; buffers reset'
+        return self._store(stamp, names, positions, velocities) or problem
+
+    def _store(self, stamp: float, names: Sequence[str], positions: Sequence[float],
+               velocities: Sequence[float]) -> Optional[str]:
+        """Store a joint state (stamp in the wrenches' clock); returns what was wrong."""
+        predictor = self.predictor
         version = predictor.version
         stored = predictor.add(stamp, names, positions, velocities)
         if predictor.version != version:  # stored: the row of strays, if any, has ended
             self._joints_jumped_back = 0
             self._looped_from = None
         self.jerk_check.update(predictor)
-        return stored or problem
+        return stored
+
+    def _took(self, stamp: float):
+        """Note a wrench sample taken (its stamp valid and advancing), judged or not."""
+        clock = self._wrench_clock
+        if stamp - clock > self.config.joint_state.timeout and clock != -math.inf:
+            self._wrench_jump = (clock, stamp)
+        self._wrench_clock = stamp
 
     def settle(self) -> Tuple[Tuple[float, np.ndarray], ...]:
         """
@@ -584,6 +658,7 @@ class Pipeline:
             fault = self._stamp_fault(stamp)
         if fault is not None:
             return self._unknown(stamp, fault)
+        self._took(stamp)
         if config.saturation is not None and (np.abs(wrench) >= config.saturation).any():
             # The reading is clipped: the true load is unknown and at least this large, a
             # collision at once (no debounce: no number to weigh); its stamp is judged.
@@ -736,6 +811,7 @@ class Pipeline:
         reason = prepared.reasons[row]
         if reason is not None:
             self._jumped_back = 0
+            self._took(stamp)
             return self._unknown(stamp, reason)
         ahead = None
         if prepared.due[row]:
@@ -744,6 +820,7 @@ class Pipeline:
                 return None
             ahead = (prepared.settled, settled_row)
         self._jumped_back = 0
+        self._took(stamp)
         self._last_stamp = stamp
         excess, calm = prepared.excess[row], prepared.calm[row]
         nominal = self._thresholds

@@ -178,7 +178,8 @@ def _state(pipeline):
     detector, settled, predictor = pipeline.detector, pipeline.settled, pipeline.predictor
     return repr((
         pipeline._last_stamp, pipeline._jumped_back, pipeline._joints_jumped_back,
-        pipeline._looped_from, pipeline.bias.tobytes(),
+        pipeline._looped_from, pipeline._held, pipeline._wrench_clock, pipeline._wrench_jump,
+        pipeline.bias.tobytes(),
         len(pipeline._settled_for_tare), pipeline.tare.running, detector.active,
         vars(detector._immediate), vars(detector._settled),
         [stamp for stamp, _ in settled._pending], settled.calm, settled._localizing,
@@ -468,3 +469,31 @@ def test_could_reset_foresees_a_time_loop_and_nothing_else():
     for stamp in beyond:
         pipeline.process(stamp, wrench, FRAME)
     assert pipeline._last_stamp < last - timeout, 'ten samples beyond it did not reset'
+
+
+def test_far_ahead_joint_states_a_gap_and_skips_ahead_give_the_same_results():
+    # A joint state a second ahead after every 25th (held, then refused), a gap in the
+    # joint states (the wrenches unknown, then judged across it), then both streams
+    # skipping 0.2 s ahead, the joint states delivered first (held, confirmed: a reset),
+    # and again, the wrenches delivered first (a reset at the first joint state).
+    events = _stream('paper', 0.5, gap=(0.2, 0.3), pushes=((0.35, 0.1, 8.0),))
+    joints = [i for i, event in enumerate(events) if event[0] == 'joint_state']
+    strayed = []
+    for i, event in enumerate(events):
+        strayed.append(event)
+        if event[0] == 'joint_state' and joints.index(i) % 25 == 12:
+            strayed.append(('joint_state', event[1] + 1.0) + event[2:])
+    ahead = _stream('paper', 1.0, pushes=((0.8, 0.1, 8.0),), lag=0.02)
+    behind = _stream('paper', 1.6, pushes=((1.4, 0.1, 8.0),), lag=-0.02)
+    stream = (strayed + [event for event in ahead if event[1] >= 0.7]
+              + [event for event in behind if event[1] >= 1.2])
+    assert stream[len(strayed)][0] == 'joint_state'
+    assert stream[-len([event for event in behind if event[1] >= 1.2])][0] == 'wrench'
+    sequential = Pipeline(_dynamics('paper'), _config('paper'))
+    problems = [answer for kind, answer in _sequential(sequential, stream)
+                if kind == 'joint_state' and answer]
+    assert sum('a stray; sample dropped' in problem for problem in problems) >= 8
+    assert sum('time jumped forward; buffers reset' in problem for problem in problems) == 2
+    results = _check('paper', stream, _config('paper'))
+    assert any('older than the wrench' in result.fault for result in results if result.fault)
+    assert sum(result.onset for result in results) >= 3

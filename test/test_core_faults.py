@@ -430,6 +430,173 @@ def test_when_the_wrenches_alone_jump_back_the_joint_states_wait_a_timeout_at_mo
     _assert_judged(_results(fresh), jumped[taken][1] + 0.03)
 
 
+# -- time jumping forward -----------------------------------------------------------------
+
+
+STRAY_Q = (0.4, -0.3, 0.2)  # rad: the stray publisher's robot is elsewhere
+
+
+def _ahead(event, by):
+    """Return a joint state like ``event`` stamped ``by`` s later, at another pose."""
+    _, stamp, names, _, dq = event
+    return ('joint_state', stamp + by, names, STRAY_Q, dq)
+
+
+def _without_problems(answers):
+    """Drop each joint state's problem string (the settle answer after it stays)."""
+    return [[part for part in answer if part[0] != 'joint_state'] for answer in answers]
+
+
+@pytest.mark.parametrize('at, by', [
+    (0.23, 1.0),  # in free motion, a clock a second ahead
+    (0.3, 1.7e9),  # during the push, a wall-clock publisher beside simulated time
+    (0.3, 0.06),  # just beyond the timeout (0.05 s) ahead
+])
+def test_one_joint_state_stamped_far_ahead_is_held_refused_and_changes_nothing(at, by):
+    events = tb._stream('paper', 0.6)
+    joints = [i for i, event in enumerate(events) if event[0] == 'joint_state']
+    i = next(i for i in joints if events[i][1] > at)
+    strayed = events[:i + 1] + [_ahead(events[i], by)] + events[i + 1:]
+    twin, _ = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), events)
+    ours, resets = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), strayed)
+    assert resets == []
+    (kind, problem), settled = ours[i + 1]
+    assert kind == 'joint_state' and 'held until the next one confirms it' in problem, problem
+    assert settled == ('settle', ())
+    # The next joint state continues the robot's stream: the held one was a stray.
+    after = next(k for k in range(i + 2, len(strayed)) if strayed[k][0] == 'joint_state')
+    assert 'a stray; sample dropped' in ours[after][0][1], ours[after][0][1]
+    assert twin[after - 1][0] == ('joint_state', None)
+    # Every answer is the twin's, bit for bit (the next joint state's but its problem).
+    rest = ours[:i + 1] + ours[i + 2:]
+    tb._assert_same(_without_problems(rest), _without_problems(twin))
+    tb._assert_same([answer for k, answer in enumerate(rest) if k != after - 1],
+                    [answer for k, answer in enumerate(twin) if k != after - 1])
+    _assert_judged(_results(twin), 0.05)
+
+
+@pytest.mark.parametrize('every, by', [
+    (50, (1.7e9,)),  # a wall-clock publisher at 10 Hz beside the simulated robot at 500 Hz
+    (10, (0.5,)),  # a driver whose clock runs half a second ahead, at 50 Hz
+    (25, (0.5, 1.7e9)),  # both, one after the other: the second does not continue the first
+])
+def test_far_ahead_joint_states_interleaved_with_the_stream_never_reset(every, by):
+    events = tb._stream('paper', 2.0)
+    joints = [i for i, event in enumerate(events) if event[0] == 'joint_state']
+    strayed, strays = [], 0
+    for i, event in enumerate(events):
+        strayed.append(event)
+        if event[0] == 'joint_state' and joints.index(i) % every == every // 2:
+            strayed += [_ahead(event, offset) for offset in by]
+            strays += len(by)
+    twin, _ = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), events)
+    ours, resets = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), strayed)
+    assert resets == [], f'{len(resets)} resets'
+    problems = [answer[0][1] for answer in ours if answer[0][0] == 'joint_state']
+    assert sum('held until' in p for p in problems if p) == strays >= 20
+    assert sum('a stray; sample dropped' in p for p in problems if p) == strays
+    # The robot's own joint states are never refused (none looks far in the past).
+    assert not [p for p in problems if p and 'before the newest' in p]
+    results = _results(ours)
+    assert not [r for r in results if r.stamp > 0.05 and r.compensated is None]
+    tb._assert_same(results, _results(twin))
+    _assert_judged(results, 0.05)
+
+
+def test_a_stream_resuming_after_a_gap_is_judged_again_and_never_against_a_stray():
+    # No joint states for 200 ms while the wrenches go on (unknown: the joint states too
+    # old); meanwhile a stray far ahead. The stream resumes near the wrenches' clock.
+    pushes = ((0.36, 0.1, 8.0),)
+    events = tb._stream('paper', 0.6, pushes=pushes, gap=(0.1, 0.3))
+    at = next(i for i, event in enumerate(events) if event[0] == 'joint_state'
+              and event[1] >= 0.3)
+    middle = next(i for i, event in enumerate(events) if event[1] > 0.2)
+    stray = _ahead(events[at], 0.7)
+    strayed = events[:middle] + [stray] + events[middle:]
+    gapped, _ = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), events)
+    ours, resets = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')), strayed)
+    assert resets == []
+    assert 'held until' in ours[middle][0][1]
+    assert 'a stray; sample dropped' in ours[at + 1][0][1]
+    # Never judged against the stray: every answer that of the stream without it.
+    rest = ours[:middle] + ours[middle + 1:]
+    tb._assert_same(_without_problems(rest), _without_problems(gapped))
+    # Unknown (unsafe) from the timeout after the last joint state until the resumption,
+    # judged again from it (its causal window across the gap, thresholds widened); once
+    # the window is past the gap, compensated as if there had been no gap, bit for bit
+    # (the thresholds within 0.03 N: the stream's noise is measured over the gap too).
+    results = _results(ours)
+    stale = [r for r in results if 0.15 < r.stamp < 0.3]
+    assert stale and all(r.collision and r.compensated is None for r in stale)
+    assert all(r.compensated is not None for r in results if r.stamp > 0.3)
+    whole, _ = _replay(Pipeline(tb._dynamics('paper'), tb._config('paper')),
+                       tb._stream('paper', 0.6, pushes=pushes))
+    judged = {r.stamp: r for r in _results(whole)}
+    later = [r for r in results if r.stamp > 0.31]
+    tb._assert_same([r.compensated for r in later], [judged[r.stamp].compensated for r in later])
+    assert max(np.abs(r.thresholds - judged[r.stamp].thresholds).max() for r in later) < 0.03
+    assert all(r.collision for r in later if 0.365 < r.stamp < 0.46)
+    assert not any(r.collision for r in results if 0.3 < r.stamp < 0.36)
+
+
+def _skipped(lag, skip=0.5, first=0.2, length=1.2):
+    """
+    Return the cell's recording played to ``first`` s, then on from ``first + skip`` s.
+
+    A bag skipped ahead: both streams' stamps jump by ``skip`` s while their delivery goes
+    on (joint states delivered ``lag`` s before the wrenches of their stamp). The events
+    in delivery order, and for each its part (0 before the skip, 1 after).
+    """
+    pushes = ((0.9, 0.15, 8.0),)
+    keyed = []
+    for event in tb._stream('paper', length, pushes=pushes, lag=lag):
+        part = int(event[1] >= first + skip)
+        if event[1] < first or part:
+            delivered = event[1] - lag if event[0] == 'joint_state' else event[1]
+            keyed.append((delivered - part * skip, len(keyed), part, event))
+    keyed.sort(key=lambda entry: entry[:2])
+    return [entry[3] for entry in keyed], [entry[2] for entry in keyed]
+
+
+@pytest.mark.parametrize('lag', (0.02, 0.0, -0.02))  # s: the joint states first, together, last
+def test_both_streams_skipping_ahead_reset_once_and_are_judged_as_a_fresh_pipeline(lag):
+    events, parts = _skipped(lag)
+    config = tb._config('paper')
+    ours, resets = _replay(Pipeline(tb._dynamics('paper'), config), events)
+    assert len(resets) == 1, resets
+    at = resets[0]
+    assert ours[at][0] == ('joint_state', 'joint state time jumped forward; buffers reset')
+    first = next(k for k in range(len(events)) if parts[k] and events[k][0] == 'joint_state')
+    # Held until the next confirmed it (ahead of the wrenches), or taken at once (the
+    # wrenches jumped first).
+    held = 'held until the next one confirms it' in ours[first][0][1]
+    following = next(k for k in range(first + 1, len(events)) if events[k][0] == 'joint_state')
+    assert at == (following if held else first)
+    assert held == (lag > 0.0) or lag == 0.0
+    # Before it, the first part judged as if the skip had not come; ...
+    alone, _ = _replay(Pipeline(tb._dynamics('paper'), config),
+                       [event for event, part in zip(events, parts) if not part])
+    before = [k for k in range(at) if not parts[k]]
+    tb._assert_same([ours[k] for k in before], alone[:len(before)])
+    # ... every sample after the skip and before the reset, and every one of the first
+    # part after it, unknown: unsafe, never judged across the skip; ...
+    unjudged = [ours[k] for k in range(len(events)) if events[k][0] == 'wrench'
+                and (parts[k] and k < at or not parts[k] and k > at)]
+    assert all(r.collision and r.compensated is None for r in _results(unjudged))
+    # ... from the skip on, judged as a fresh pipeline fed the second part judges it.
+    second = [k for k in range(first, len(events)) if parts[k] and (k >= at or k == first)]
+    fresh, fresh_resets = _replay(Pipeline(tb._dynamics('paper'), config),
+                                  [events[k] for k in second])
+    assert fresh_resets == []
+    tb._assert_same(_without_problems([ours[k] for k in second]), _without_problems(fresh))
+    tb._assert_same([ours[k] for k in second if k > at], fresh[second.index(at) + 1:])
+    results = _results([ours[k] for k in second])
+    assert all(r.collision for r in results if r.compensated is None)
+    free = [r for r in results if 0.75 < r.stamp < 0.9]
+    assert free and all(r.fault is None and not r.collision for r in free)
+    assert all(r.collision for r in results if 0.91 < r.stamp < 1.04)
+
+
 # -- localization -------------------------------------------------------------------------
 
 

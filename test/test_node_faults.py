@@ -15,8 +15,8 @@ detector with the paper's robot, and a driver node recording every output):
   or dies;
 * the safety settings are read-only, and a threshold or bias change is logged at WARN with
   the old and the new value;
-* joint states stamped far in the past from a second publisher (another clock) are
-  refused with a warning, the samples judged as before: no flag, no reset.
+* joint states stamped far in the past or far ahead from a second publisher (another
+  clock) are refused with a warning, the samples judged as before: no flag, no reset.
 """
 
 import math
@@ -526,37 +526,68 @@ def test_saturation_flag_edge_log_count_and_marker_agree(make_cell):
     assert any(marker.action == marker.DELETE for marker in cell.markers)
 
 
-def test_stray_joint_states_far_in_the_past_are_refused_and_judging_goes_on(make_cell):
-    cell = make_cell(diagnostics__period=0.1)
+def _judged_beside_strays(cell, strays, alone=()):
+    """
+    Feed 300 samples of the still robot with ``strays(k, stamp)`` (stamps, s) published too.
+
+    A second publisher on joint_states: the same joints at another pose on its own clock,
+    each of its stamps published after the robot's joint state of sample ``k`` (those
+    offset by ``alone`` (s) from the first sample's stamp before the first one). Asserts
+    every sample judged as without them (unflagged, compensated to zero at the robot's
+    own pose: the stray's is 88 N away), no reset; returns the log and the diagnostics'
+    values after.
+    """
     log = Rosout(cell)
     tn.preroll(cell, T0)
     start = _still(cell, T0, 60)
     first = cell.sent
     load = tn.static_load_at_zero()
-    # A second publisher on joint_states: the same joints on a clock a second behind, at
-    # another pose; one alone, then one after every 10th joint state of the robot.
     stray = (0.4, -0.3, 0.2)
-    cell.joints(start - 1.0, stray)
+    for offset in alone:
+        cell.joints(start + offset, stray)
     for k in range(300):
         stamp = start + k * DT
         if k % 2 == 0:
             cell.joints(stamp + tn.JOINT_LEAD, ZERO3)
-            if k % 20 == 0:
-                cell.joints(stamp - 1.0, stray)
+        for stray_stamp in strays(k, stamp):
+            cell.joints(stray_stamp, stray)
         cell.wrench(stamp, load)
     flags = cell.drain()[first:]
     assert len(flags) == 300 and not any(flags), f'{sum(flags)} of 300 samples flagged'
-    # Each sample is compensated to zero at the robot's own pose (the stray's is 88 N away).
     assert rh.wait_for(lambda: len([m for m in cell.compensated
                                     if rh.stamp_of(m) >= start - 1e-9]) == 300, 2.0)
     for msg in cell.compensated:
         force, torque = msg.wrench.force, msg.wrench.torque
         assert math.hypot(force.x, force.y, force.z) < 1e-6
         assert math.hypot(torque.x, torque.y, torque.z) < 1e-6
-    assert rh.wait_for(lambda: log.at(Log.WARN, r'before the newest \(1 in a row'), 2.0)
     assert not log.at(Log.WARN, 'buffers reset')
-    status, values = cell.diagnostic_after(len(cell.diagnostics))
+    return log, cell.diagnostic_after(len(cell.diagnostics))[1]
+
+
+def test_stray_joint_states_far_in_the_past_are_refused_and_judging_goes_on(make_cell):
+    cell = make_cell(diagnostics__period=0.1)
+
+    def strays(k, stamp):
+        # A clock a second behind: one alone, then one after every 10th joint state of
+        # the robot. And, in the first half, a clock a second ahead (held, then refused).
+        return [stamp - 1.0] * (k % 20 == 0) + [stamp + 1.0] * (k % 20 == 10 and k < 150)
+
+    log, values = _judged_beside_strays(cell, strays, alone=(-1.0,))
+    assert rh.wait_for(lambda: log.at(Log.WARN, r'before the newest \(1 in a row'), 2.0)
     assert 'before the newest' in values['last joint_states problem']
+
+
+def test_stray_joint_states_far_ahead_are_held_refused_and_judging_goes_on(make_cell):
+    cell = make_cell(diagnostics__period=0.1)
+
+    def strays(k, stamp):
+        # The wall clock, far ahead of the robot's (simulated) time: one after every 10th
+        # joint state of the robot.
+        return [stamp + 1.7e9] * (k % 20 == 10)
+
+    log, values = _judged_beside_strays(cell, strays)
+    assert rh.wait_for(lambda: log.at(Log.WARN, 'after the newest.* held until the next'), 2.0)
+    assert 'a stray; sample dropped' in values['last joint_states problem']
 
 
 def _feed(lag, rate, count, start, waited):
