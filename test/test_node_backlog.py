@@ -281,3 +281,58 @@ def test_a_wrench_taken_as_the_budget_ends_is_judged_with_the_joint_states_befor
     finally:
         driver.destroy_node()
         node.destroy_node()
+
+
+def test_stray_joint_states_do_not_change_when_a_run_is_judged_in_one_batch(context, dynamics):
+    """
+    Whether the node is behind is measured from the newest joint state stored.
+
+    A stray refused (stamped far in the past) or held (far ahead) does not count: the runs
+    after it are batched as before it; a stored joint state does count.
+    """
+    joint_states, wrenches = _stream(dynamics, 0.2)
+    node = _node(context, '/stray_batch')
+    batches = []
+    process_batch = node.pipeline.process_batch
+
+    def recorded(stamps, *args):
+        batches.append(len(stamps))
+        return process_batch(stamps, *args)
+
+    node.pipeline.process_batch = recorded
+
+    def judge(run):
+        for _, msg in run:
+            sec, nanosec, frame_id, wrench = cdr.parse_wrench_stamped(serialize_message(msg))
+            node._run.append((sec + nanosec * 1e-9, sec, nanosec, frame_id, wrench))
+        node._judge_run()
+
+    def handle(msg):
+        node._handle_joint_state(serialize_message(msg))
+
+    try:
+        for _, msg in joint_states[:80]:
+            handle(msg)
+        newest = joint_states[79][0]  # t0 + 0.1 s
+        # Every wrench of the runs is more than BEHIND (50 ms) before the newest.
+        runs = [[(stamp, msg) for stamp, msg in wrenches if low <= stamp - tn.T0 < low + 0.004]
+                for low in (0.02, 0.025, 0.03, 0.07)]
+        judge(runs[0])
+        assert batches == [len(runs[0])]
+        stray = rh.joint_state_msg(newest - 1.0, tn.NAMES, (0.4, -0.3, 0.2), (0.0,) * 3)
+        handle(stray)  # refused: stamped a second before the newest
+        judge(runs[1])
+        assert batches == [len(runs[0]), len(runs[1])]
+        ahead = rh.joint_state_msg(newest + 1.0, tn.NAMES, (0.4, -0.3, 0.2), (0.0,) * 3)
+        handle(ahead)  # held, then refused by the next
+        handle(joint_states[80][1])
+        judge(runs[2])
+        assert batches == [len(runs[0]), len(runs[1]), len(runs[2])]
+        # Within BEHIND of the newest stored: judged one by one.
+        judge(runs[3])
+        assert len(batches) == 3
+        node._flush()
+        # Each judged on the robot's own joint states: free motion, clear.
+        assert node._collision_pub.published == [cdr.BOOL_FALSE] * sum(map(len, runs))
+    finally:
+        node.destroy_node()

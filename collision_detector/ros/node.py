@@ -72,7 +72,7 @@ LOG_THROTTLE = 5.0
 # (under a millisecond) is what a flag waits at most for it; a flag that changes (the
 # first unsafe one of a collision) does not wait (see _queue_flag).
 FLUSH_EVERY = 10
-# s; a run of wrench samples is judged in one batch once the joint states handled reach
+# s; a run of wrench samples is judged in one batch once the joint states stored reach
 # this far past its newest sample, i.e. once the node is behind its input (the judgement
 # and outputs are the same either way): a node that keeps up judges each sample on its
 # own, its flag waiting for no other sample's judgement; one behind catches up at a lower
@@ -135,7 +135,6 @@ class CollisionDetectorNode(Node):
         # Wrench samples taken and parsed but not yet judged (see _drain): (stamp s, sec,
         # nanosec, frame_id, (6,) reading) each.
         self._run: list = []
-        self._joint_states_until = -math.inf  # s, the stamp of the last joint state handled
         self._held_joint_state = None  # (stamp s, bytes) taken but not yet needed
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -379,7 +378,9 @@ class CollisionDetectorNode(Node):
         run = self._run
         if not run:
             return
-        if (len(run) > 1 and self._joint_states_until - run[-1][0] > BEHIND
+        # Behind: measured from the newest joint state stored (a stray refused or held
+        # does not count), in the wrenches' clock.
+        if (len(run) > 1 and self.pipeline.predictor.latest_stamp - run[-1][0] > BEHIND
                 and not self.pipeline.could_reset([sample[0] for sample in run])):
             self._judge_batch(run)
         else:
@@ -464,8 +465,8 @@ class CollisionDetectorNode(Node):
         except ValueError as error:
             problem = f'malformed joint state message ignored: {error}'
         else:
-            self._joint_states_until = stamp = sec + nanosec * 1e-9
-            problem = self.pipeline.add_joint_state(stamp, names, position, velocity)
+            problem = self.pipeline.add_joint_state(sec + nanosec * 1e-9, names, position,
+                                                    velocity)
             # Samples waiting for this joint state are published now, not at the next wrench.
             self._publish_settled(self.pipeline.settle())
         self._diagnostics.joint_state(problem)
