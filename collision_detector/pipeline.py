@@ -592,6 +592,7 @@ class Pipeline:
 
     def _took(self, stamp: float):
         """Note a wrench sample taken (its stamp valid and advancing), judged or not."""
+        self._jumped_back = 0  # it ends a row of strays stamped far before the last
         clock = self._wrench_clock
         if stamp - clock > self.config.joint_state.timeout and clock != -math.inf:
             self._wrench_jump = (clock, stamp)
@@ -810,7 +811,6 @@ class Pipeline:
         row = prepared.rows[i]
         reason = prepared.reasons[row]
         if reason is not None:
-            self._jumped_back = 0
             self._took(stamp)
             return self._unknown(stamp, reason)
         ahead = None
@@ -819,7 +819,6 @@ class Pipeline:
             if settled_row is None or self.settled.waiting:
                 return None
             ahead = (prepared.settled, settled_row)
-        self._jumped_back = 0
         self._took(stamp)
         self._last_stamp = stamp
         excess, calm = prepared.excess[row], prepared.calm[row]

@@ -174,6 +174,11 @@ def _widening(sensitivity: np.ndarray, squared: np.ndarray,
     return np.dot(sensitivity, motion) + 3.0 * np.sqrt(np.dot(squared, variance))
 
 
+def _widening_of(sensitivity: np.ndarray, state: KinematicState) -> np.ndarray:
+    """:func:`_widening` from |B| (6, n) alone, at ``state``, N and N m (off the hot path)."""
+    return _widening(sensitivity, sensitivity * sensitivity, _widening_parts(state))
+
+
 def _held_nodes(span: float) -> Tuple[np.ndarray, np.ndarray]:
     """
     Weights of the held-q̈ path's nodes at ages T/2 and T (T = ``span``, s).
@@ -287,9 +292,7 @@ class LoadPredictor:
             if id(source) not in done:  # left the immediate ones since
                 self._carry(source)
                 done.add(id(source))
-            sensitivity = source.sensitivity
-            prediction.widening = _widening(sensitivity, sensitivity * sensitivity,
-                                            _widening_parts(prediction.state))
+            prediction.widening = _widening_of(source.sensitivity, prediction.state)
         if kept:
             self._payload_changes.append(record)
 
@@ -298,10 +301,9 @@ class LoadPredictor:
         state = prediction.state
         # As add evaluates it: a detector that always carried this payload gets these.
         _, accel = self.dynamics.load_terms(state.q, state.dq)
-        sensitivity = np.abs(accel)
-        prediction.acceleration, prediction.sensitivity = accel, sensitivity
-        prediction.widening = _widening(sensitivity, sensitivity * sensitivity,
-                                        _widening_parts(state))
+        prediction.acceleration = accel
+        prediction.sensitivity = sensitivity = np.abs(accel)
+        prediction.widening = _widening_of(sensitivity, state)
         # The held-q̈ path, its growth, the drift sensitivities (the load's, which the
         # payload is in too) and the q̈-error set are evaluated again when needed.
         prediction.path = prediction.growth = prediction.drift = None
@@ -322,9 +324,7 @@ class LoadPredictor:
         source = prediction if prediction.source is None else prediction.source
         _, accel = self.dynamics.load_terms_carrying(record[2], source.state.q,
                                                      source.state.dq)
-        sensitivity = np.abs(accel)
-        widening = _widening(sensitivity, sensitivity * sensitivity,
-                             _widening_parts(prediction.state))
+        widening = _widening_of(np.abs(accel), prediction.state)
         prediction.earlier += ((record, widening),)
         return widening
 
